@@ -1,0 +1,85 @@
+"""Tool paths: the reference z(theta) as a function of the spindle angle.
+
+The FTS follows the spindle, so the reference is a function of angle, not time:
+y_d(t) = z(theta(t)), y_d' = z'(theta) omega, y_d'' = z''(theta) omega^2 (+ z' omega',
+neglected: the spindle's acceleration is tiny against the path's curvature).
+Every kind returns (z, dz/dtheta, d2z/dtheta2) in metres per radian^n, SI.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Protocol, Sequence
+
+TWO_PI = 2.0 * math.pi
+
+
+class ToolPath(Protocol):
+    peak: float          # max |z| over a revolution, m (the "% of reference peak" base)
+    fingerprint: str     # identifies the path for the learned-signal file
+
+    def eval(self, theta: float) -> tuple[float, float, float]: ...
+
+
+class SinePath:
+    """The paper's reference (§5.3): z = offset + A sin(n theta + phase); 40 Hz at n = 20, 120 rpm."""
+
+    __slots__ = ("amplitude", "cycles", "offset", "phase", "peak", "fingerprint", "_a1", "_a2")
+
+    def __init__(self, amplitude: float, cycles_per_rev: int, offset: float = 0.0, phase: float = 0.0) -> None:
+        self.amplitude, self.cycles, self.offset, self.phase = amplitude, int(cycles_per_rev), offset, phase
+        self._a1 = amplitude * self.cycles
+        self._a2 = -amplitude * self.cycles * self.cycles
+        self.peak = abs(offset) + abs(amplitude)
+        self.fingerprint = f"sine:{amplitude!r}:{self.cycles}:{offset!r}:{phase!r}"
+
+    def eval(self, theta: float) -> tuple[float, float, float]:
+        arg = self.cycles * theta + self.phase
+        s = math.sin(arg)
+        return self.offset + self.amplitude * s, self._a1 * math.cos(arg), self._a2 * s
+
+
+class HarmonicPath:
+    """A sum of spindle harmonics: z = offset + sum_i A_i sin(n_i theta + phi_i)."""
+
+    def __init__(self, orders: Sequence[float], amplitudes: Sequence[float], phases: Sequence[float],
+                 offset: float = 0.0) -> None:
+        if not (len(orders) == len(amplitudes) == len(phases)):
+            raise ValueError("harmonic orders, amplitudes and phases must have the same length")
+        for n in orders:
+            if n != int(n) or n < 0:
+                raise ValueError(f"harmonic order {n} must be a non-negative integer (periodic per revolution)")
+        self.terms = tuple((float(n), float(a), float(p)) for n, a, p in zip(orders, amplitudes, phases))
+        self.offset = offset
+        grid = [self.eval(TWO_PI * i / 4096)[0] for i in range(4096)]
+        self.peak = max(abs(v) for v in grid)
+        self.fingerprint = "harmonics:" + ";".join(f"{n!r},{a!r},{p!r}" for n, a, p in self.terms) + f":{offset!r}"
+
+    def eval(self, theta: float) -> tuple[float, float, float]:
+        z, dz, ddz = self.offset, 0.0, 0.0
+        for n, a, p in self.terms:
+            arg = n * theta + p
+            s, c = math.sin(arg), math.cos(arg)
+            z += a * s
+            dz += a * n * c
+            ddz -= a * n * n * s
+        return z, dz, ddz
+
+
+def build(p: Mapping[str, Any]) -> ToolPath:
+    """The tool path the parameters describe (``reference.*``)."""
+    kind = p["reference.kind"]
+    if kind == "sine":
+        path: ToolPath = SinePath(p["reference.amplitude"], p["reference.cycles_per_rev"], p["reference.offset"],
+                                  p["reference.phase"])
+    elif kind == "harmonics":
+        path = HarmonicPath(p["reference.harmonic_orders"], p["reference.harmonic_amplitudes"],
+                            p["reference.harmonic_phases"], p["reference.offset"])
+    elif kind == "table":
+        from .toolpath_table import TablePath  # noqa: WPS433 - optional, loads a file
+        path = TablePath.from_csv(p["reference.table_file"], stroke=p["reference.stroke"])
+    else:  # validated by params already
+        raise ValueError(f"unknown reference.kind {kind!r}")
+    if path.peak > p["reference.stroke"]:
+        raise ValueError(f"tool path peak {path.peak:.3e} m exceeds the FTS stroke "
+                         f"reference.stroke = {p['reference.stroke']:.3e} m")
+    return path

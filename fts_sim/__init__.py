@@ -1,0 +1,5 @@
+"""Simulated FTS plant, disturbances and spindle (no rclpy; see fts_sim.node for the ROS shell)."""
+from .plant import BoucWen, FtsPlant, Sample
+from .spindle import Spindle
+
+__all__ = ["BoucWen", "FtsPlant", "Sample", "Spindle"]

@@ -1,0 +1,200 @@
+"""The simulated fast tool servo: plant, actuator, sensor and spindle.
+
+Paper eq. (3)/(4):  m y'' + k_c y' + k_f y = F_pzt - H - F_c - Q, i.e.
+x2' = -a1 x1 - a2 x2 + b u + f with f = -(H + F_c + Q)/m.  Here:
+
+* the LTI part is discretised exactly (zero-order hold through the matrix
+  exponential, :func:`fts_control.model.zoh`), optionally with an unmodelled
+  high-frequency mode in series (§5.2, Fig. 5);
+* H(t) is a Bouc-Wen hysteresis acting on the piezo voltage (:class:`BoucWen`);
+* F_c(t), the 1 N load of §5.3.4, the multi-frequency disturbance of §5.3.5 and a
+  non-synchronous disturbance are forces in N (:mod:`fts_sim.disturbance`);
+* model uncertainty is the plant's own a1, a2, b differing from the controller's;
+* the rig's 16-bit DAC (saturating at +-10 V), a one-sample computation delay,
+  and a 1.2 nm encoder with white noise (§5.1).
+
+Everything is SI (metres, volts, seconds, newtons).  The per-sample path uses
+plain floats; numpy only builds matrices and noise blocks.  No rclpy here: the
+simulator node and the offline experiment both drive this class.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from fts_control.model import SecondOrderModel, zoh
+from .disturbance import Disturbance
+from .spindle import Spindle
+
+
+class BoucWen:
+    """Rate-independent Bouc-Wen hysteresis (n = 1) in volt units.
+
+    dh = alpha du - beta |du| h - gamma du |h|;  the piezo sees u - h.  The loop
+    width for the paper's 20 um / 40 Hz stroke is about 12 % of the stroke with
+    the defaults (checked in test_plant.py).
+    """
+
+    __slots__ = ("alpha", "beta", "gamma", "h", "u_prev")
+
+    def __init__(self, alpha: float, beta: float, gamma: float) -> None:
+        self.alpha, self.beta, self.gamma = alpha, beta, gamma
+        self.h = 0.0
+        self.u_prev = 0.0
+
+    def step(self, u: float) -> float:
+        du = u - self.u_prev
+        self.u_prev = u
+        h = self.h
+        # explicit update, sub-stepped when a voltage step is large: one step of
+        # (beta + |gamma|) |du| > 0.1 would overshoot (and diverge at > 2)
+        stiff = (self.beta + abs(self.gamma)) * abs(du)
+        n = 1 if stiff <= 0.1 else int(stiff / 0.1) + 1
+        d = du / n
+        ad = abs(d)
+        for _ in range(n):
+            h += self.alpha * d - self.beta * ad * h - self.gamma * d * abs(h)
+        self.h = h
+        return u - h
+
+
+@dataclass
+class Sample:
+    """What the rig knows at sample k (time t_k)."""
+
+    k: int
+    t: float
+    y_meas: float      # encoder reading, m (quantised, noisy)
+    y_true: float      # true tool position, m (for metrics only)
+    theta: float       # spindle angle in [0, 2 pi), rad
+    omega: float       # spindle speed, rad/s
+    revolution: int    # completed revolutions
+
+
+class FtsPlant:
+    """Plant + DAC + hysteresis + disturbances + encoder + spindle, one sample at a time.
+
+    Usage per sample: ``s = plant.sample()``; controller computes u from
+    ``s.y_meas, s.theta, s.omega``; ``plant.apply(u)`` advances to t_{k+1}.
+    The plant is never reset between iterations (continuous operation).
+    """
+
+    def __init__(self, p: Mapping[str, Any]) -> None:
+        self.ts = float(p["sample_time"])
+        nominal = SecondOrderModel(p["plant.a1"], p["plant.a2"], p["plant.b"])
+        self.model = nominal.scaled(p["plant.mismatch_a1"], p["plant.mismatch_a2"], p["plant.mismatch_b"])
+        self.mass = float(p["plant.moving_mass"])
+        m = self.model
+        # States: [y, y', z, z'] with z the tool tip behind the HF mode, or [y, y'].
+        if p["hf_mode.enabled"]:
+            wh = 2 * math.pi * p["hf_mode.freq_hz"]
+            zh = p["hf_mode.zeta"]
+            a = np.array([[0, 1, 0, 0],
+                          [-m.a1, -m.a2, 0, 0],
+                          [0, 0, 0, 1],
+                          [wh * wh, 0, -wh * wh, -2 * zh * wh]], dtype=float)
+            b = np.array([[0, 0], [m.b, 1.0], [0, 0], [0, 0]], dtype=float)
+            self.out_index = 2
+        else:
+            a = np.array([[0, 1], [-m.a1, -m.a2]], dtype=float)
+            b = np.array([[0, 0], [m.b, 1.0]], dtype=float)
+            self.out_index = 0
+        phi, gam = zoh(a, b, self.ts)
+        self._phi = [[float(v) for v in row] for row in phi]
+        self._gu = [float(v) for v in gam[:, 0]]
+        self._gd = [float(v) for v in gam[:, 1]]
+        self.n = a.shape[0]
+        self.x = [0.0] * self.n
+
+        self.hyst = BoucWen(p["hysteresis.alpha"], p["hysteresis.beta"], p["hysteresis.gamma"]) \
+            if p["hysteresis.enabled"] else None
+        self.dac_range = float(p["dac.range"])
+        bits = int(p["dac.bits"])
+        self.dac_step = 2.0 * self.dac_range / (2 ** bits) if bits > 0 else 0.0
+        self.quantum = float(p["sensor.quantum"])
+        self.noise_rms = float(p["sensor.noise_rms"])
+        self.delay = int(p["plant.delay_samples"])
+        self._pending: deque[float] = deque([0.0] * self.delay)
+
+        self.rng = np.random.default_rng(int(p["seed"]))
+        self._noise: list[float] = []
+        self._noise_i = 0
+        self.spindle = Spindle(p["spindle.rpm"], p["spindle.ripple"], p["spindle.ripple_hz"])
+        self.disturbance = Disturbance(p, self.rng)
+        self.k = 0
+        self.u_applied = 0.0   # voltage on the amplifier input during the last interval, V
+
+    # -- sensing --------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self.k * self.ts
+
+    @property
+    def y_true(self) -> float:
+        return self.x[self.out_index]
+
+    def _white(self) -> float:
+        i = self._noise_i
+        if i >= len(self._noise):
+            self._noise = self.rng.standard_normal(8192).tolist()
+            i = 0
+        self._noise_i = i + 1
+        return self._noise[i]
+
+    def measure(self) -> float:
+        """Encoder reading at t_k: quantised to sensor.quantum, with white noise."""
+        y = self.x[self.out_index]
+        if self.noise_rms > 0.0:
+            y += self.noise_rms * self._white()
+        q = self.quantum
+        if q > 0.0:
+            y = round(y / q) * q
+        return y
+
+    def sample(self) -> Sample:
+        sp = self.spindle
+        return Sample(self.k, self.k * self.ts, self.measure(), self.x[self.out_index],
+                      sp.theta, sp.omega, sp.revolution)
+
+    # -- actuation ------------------------------------------------------------
+    def dac(self, u: float) -> float:
+        """16-bit DAC on +-range: quantise, saturate; NaN becomes 0 V (the DAC holds a number)."""
+        if u != u:
+            u = 0.0
+        r = self.dac_range
+        if u > r:
+            u = r
+        elif u < -r:
+            u = -r
+        q = self.dac_step
+        if q > 0.0:
+            u = round(u / q) * q
+        return u
+
+    def apply(self, u_cmd: float) -> None:
+        """Take the command for sample k and advance the plant to t_{k+1}."""
+        if self.delay:
+            self._pending.append(u_cmd)
+            u_cmd = self._pending.popleft()
+        u = self.dac(u_cmd)
+        self.u_applied = u
+        if self.hyst is not None:
+            u = self.hyst.step(u)
+        sp = self.spindle
+        accel = -self.disturbance.force(self.k * self.ts, sp.theta) / self.mass
+        x = self.x
+        phi, gu, gd = self._phi, self._gu, self._gd
+        if self.n == 4:
+            x0, x1, x2, x3 = x
+            self.x = [phi[i][0] * x0 + phi[i][1] * x1 + phi[i][2] * x2 + phi[i][3] * x3
+                      + gu[i] * u + gd[i] * accel for i in range(4)]
+        else:
+            x0, x1 = x
+            self.x = [phi[0][0] * x0 + phi[0][1] * x1 + gu[0] * u + gd[0] * accel,
+                      phi[1][0] * x0 + phi[1][1] * x1 + gu[1] * u + gd[1] * accel]
+        self.k += 1
+        sp.advance_to(self.k * self.ts)
