@@ -23,7 +23,6 @@ setup(
     maintainer_email="fts-control@example.com",
     description="ILC-ASMC precision control of a piezo fast tool servo, with a simulated plant and ROS 2 nodes",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "controller = fts_control.controller_node:main",

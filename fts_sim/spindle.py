@@ -38,9 +38,12 @@ class Spindle:
     def advance_to(self, t: float) -> None:
         total = self._angle(t)
         self._total = total
-        rev = int(total // TWO_PI)
+        # an angle within 1e-9 rev of the index counts as past it: k Ts omega lands on 2 pi
+        # only to the last bit, and a revolution must be exactly its samples long
+        rev = int(total / TWO_PI + 1e-9)
         self.revolution = rev
-        self.theta = total - rev * TWO_PI
+        theta = total - rev * TWO_PI
+        self.theta = theta if theta > 0.0 else 0.0
         w = self.omega0
         if self.ripple and self.w_r:
             w *= 1.0 + self.ripple * math.sin(self.w_r * t)

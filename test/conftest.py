@@ -1,0 +1,9 @@
+"""Shared fixtures.  Tests run with the venv's python (see README)."""
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+os.environ.setdefault("FTS_CONFIG_DIR", str(ROOT / "config"))
