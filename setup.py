@@ -15,6 +15,7 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config/profiles", glob("config/profiles/*.yaml")),
+        (f"share/{PACKAGE}/config/toolpaths", glob("config/toolpaths/*.csv")),
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.csv")),
     ],
     install_requires=["setuptools", "numpy", "pyyaml"],

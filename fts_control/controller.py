@@ -89,6 +89,24 @@ class Controller:
     def eta_hat(self) -> float:
         return getattr(self.law, "eta_hat", math.nan)
 
+    def apply_gains(self, p: Mapping[str, Any]) -> None:
+        """Take new live gains (validated by the caller against fts_control.params) between samples."""
+        law = self.law
+        if isinstance(law, laws.Pid):
+            law.kp, law.ki, law.kd = p["pid.kp"], p["pid.ki"], p["pid.kd"]
+            law.feedforward, law.i_clamp = p["pid.feedforward"], p["pid.i_clamp"]
+        else:
+            law.lambda1, law.lambda2, law.k_n = p["smc.lambda1"], p["smc.lambda2"], p["smc.k_n"]
+            law.eta, law.boundary, law.integral_clamp = p["smc.eta"], p["smc.boundary"], p["smc.integral_clamp"]
+            if isinstance(law, laws.Asmc):
+                law.phi, law.epsilon, law.eta_max = p["asmc.phi"], p["asmc.epsilon"], p["asmc.eta_max"]
+                law.eta_hat = min(law.eta_hat, law.eta_max)
+        if self.ilc is not None:
+            self.ilc.set_gains(p["ilc.kp"], p["ilc.kd"], p["ilc.lambda0"], p["ilc.q_cutoff_hz"], p["ilc.q_order"],
+                               p["ilc.lead_samples"], p["ilc.ki"])
+        self.u_min, self.u_max = float(p["u_min"]), float(p["u_max"])
+        self.params.update(p)
+
     def boundary(self) -> bool:
         """The spindle passed its index: learn from the finished iteration if allowed."""
         self.boundaries += 1
@@ -110,22 +128,19 @@ class Controller:
         path_eval = self.path.eval
         z, dz, ddz = path_eval(theta + omega * self._preview_ts)
         u = self.law.step(x1, x2, z, dz * omega, ddz * omega * omega)
+        yd = path_eval(theta)[0]
+        e = y - yd
+        self.e = e
+        self.yd = yd
         ilc = self.ilc
+        if theta < self._theta_prev - PI:
+            self.boundary()
         if ilc is not None:
-            tp = self._theta_prev
-            if theta < tp - PI:
-                self.boundary()
             j = ilc.bin(theta)
-            yd = path_eval(theta)[0]
-            e = y - yd
             ilc.record(j, e)
             ui = ilc.u[j]
             self.u_ilc = ui
             u += ui * self.inv_b
-            self.e = e
-            self.yd = yd
-        elif theta < self._theta_prev - PI:
-            self.boundaries += 1
         self._theta_prev = theta
         if u > self.u_max:
             u = self.u_max

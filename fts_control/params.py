@@ -182,6 +182,26 @@ SPECS: tuple[Spec, ...] = (
     _s("ilc.q_order", 2, "order of the Butterworth magnitude of the Q-filter", 1, 8, node="controller", live=True),
     _s("ilc.lead_samples", 3, "phase lead: the learning signal is advanced by this many samples", 0, 100,
        node="controller", live=True),
+    # --- nodes ----------------------------------------------------------------
+    _s("mode", "lockstep", "simulator pacing: lockstep (sample k+1 only after command k) or free_running "
+       "(wall clock at 1/sample_time)", choices=("lockstep", "free_running"), node="simulator"),
+    _s("spindle_divider", 10, "publish the spindle phase every this many samples (1 kHz at 10)", 1, 10000,
+       node="simulator"),
+    _s("clock_divider", 10, "publish /clock every this many samples (1 kHz at 10)", 1, 10000, node="simulator"),
+    _s("max_samples", 0, "stop after this many samples (0: run until stopped)", 0, 2**62, node="simulator"),
+    _s("expect_subscribers", 2, "lockstep start waits for this many encoder subscribers "
+       "(controller + supervisor)", 0, 100, node="simulator"),
+    _s("start_timeout", 60.0, "seconds to wait for the peers before giving up", 0.1, 3600.0, node="simulator"),
+    _s("require_arming", True, "learn at a boundary only if the supervisor announced it (learning stops when "
+       "the supervisor is gone)", node="controller"),
+    _s("max_extrapolation", 0.01, "longest the spindle phase is extrapolated before it counts as missing, s",
+       1e-4, 10.0, node="all"),
+    _s("iterations", 10, "supervisor: iterations in the run (0 = unlimited)", 0, 10**9, node="supervisor"),
+    _s("on_done", "stop", "supervisor after the last iteration or on convergence: stop the run, freeze "
+       "learning, or continue", choices=("stop", "freeze", "continue"), node="supervisor"),
+    _s("convergence_rms_nm", 0.0, "supervisor: converged when e_rms changes by less than this over "
+       "convergence_window iterations, nm (0 = off)", 0.0, 1e6, node="supervisor"),
+    _s("convergence_window", 3, "supervisor: iterations for the convergence test", 1, 1000, node="supervisor"),
     # --- plant / simulator --------------------------------------------------
     _s("plant.a1", PAPER_A1, "identified plant a1, 1/s^2 (eq. 39)", 1.0, 1e10, node="simulator"),
     _s("plant.a2", PAPER_A2, "identified plant a2, 1/s (eq. 39)", 0.0, 1e6, node="simulator"),

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, Protocol, Sequence
 
+from .model import PAPER_A1, PAPER_A2, PAPER_B
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -76,7 +78,12 @@ def build(p: Mapping[str, Any]) -> ToolPath:
                             p["reference.harmonic_phases"], p["reference.offset"])
     elif kind == "table":
         from .toolpath_table import TablePath  # noqa: WPS433 - optional, loads a file
-        path = TablePath.from_csv(p["reference.table_file"], stroke=p["reference.stroke"])
+        # checked against what this plant can follow at this speed with this output range
+        path = TablePath.from_csv(p["reference.table_file"], stroke=p["reference.stroke"],
+                                  rpm=p.get("spindle.rpm", 120.0),
+                                  dac_range=min(abs(p.get("u_min", -10.0)), abs(p.get("u_max", 10.0))),
+                                  a1=p.get("model.a1", PAPER_A1), a2=p.get("model.a2", PAPER_A2),
+                                  b=p.get("model.b", PAPER_B))
     else:  # validated by params already
         raise ValueError(f"unknown reference.kind {kind!r}")
     if path.peak > p["reference.stroke"]:

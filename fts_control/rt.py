@@ -1,0 +1,205 @@
+"""ROS 2 plumbing shared by the three nodes: QoS, stamps, parameters, and the inline hot loop.
+
+Measured with rclpy 7.1 on the 2-core machine: dispatching one callback through an
+executor costs 50-75 us, a ``take_message`` on a subscription handle ~1 us.  At
+10 kHz the per-sample topics (encoder, command) are therefore taken *inline*: a
+WaitSet over the hot subscriptions, ``take_message``, the handler, in one thread
+(:class:`InlineLoop`).  Everything slow (parameters, services, /clock, timers) stays
+on an ordinary SingleThreadedExecutor that the loop spins with zero timeout every
+``service_period`` seconds of wall time, so ``ros2 param set`` and the services keep
+working during a run.  The hot subscriptions are ordinary subscriptions with the
+same handler as callback: if the executor happens to take a hot message, it is
+processed by the same code, once, in order (one thread).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, Iterable, Mapping
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from . import params as P
+
+# --- QoS, one per kind of traffic (see README "Topics and services") -------------
+#: per-sample data: reliable (lockstep must not lose a sample), deep enough to ride out a stall
+QOS_SAMPLES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+#: spindle phase, controller state: reliable, shallow
+QOS_STATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: iteration boundaries: reliable and latched (a late or restarted controller gets the last one)
+QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: per-iteration metrics: reliable, latched history for late joiners (echo, bag)
+QOS_METRICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+QOS_DIAG = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+NS_PER_S = 1_000_000_000
+
+
+def stamp_ns(stamp: Any) -> int:
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def set_stamp(stamp: Any, t_ns: int) -> None:
+    stamp.sec = t_ns // NS_PER_S
+    stamp.nanosec = t_ns % NS_PER_S
+
+
+# --- parameters -------------------------------------------------------------------
+def _descriptor(spec: P.Spec) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=f"{spec.description}; allowed {spec.range_text()}",
+                            read_only=not spec.live)
+    if spec.kind is float and spec.lo is not None and spec.hi is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)]
+    elif spec.kind is int and spec.lo is not None and spec.hi is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=0)]
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    return d
+
+
+def declare_parameters(node: Node, roles: Iterable[str]) -> dict[str, Any]:
+    """Declare every parameter of these roles from the one table (fts_control.params).
+
+    Returns the validated values; raises ParameterError naming the parameter and its
+    allowed range if an override (``--params-file``, ``-p``) is out of range or mistyped.
+    """
+    roles = set(roles) | {"all"}
+    values: dict[str, Any] = {}
+    for spec in P.SPECS:
+        if spec.node not in roles:
+            continue
+        try:
+            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        except Exception as exc:  # InvalidParameterValueException / InvalidParameterTypeException
+            raise P.ParameterError(f"parameter '{spec.name}': {exc}; allowed {spec.range_text()} "
+                                   f"({spec.description})") from None
+        value = param.value
+        if spec.kind is list:
+            value = list(value)
+        values[spec.name] = value
+    return P.validate(values, source=f"node {node.get_fully_qualified_name()}")
+
+
+def live_parameter_guard(node: Node, current: dict[str, Any],
+                         apply: Callable[[dict[str, Any]], None]) -> None:
+    """Validate every ``ros2 param set`` against the table; refuse with the reason, else apply."""
+
+    def on_set(parameters) -> SetParametersResult:
+        proposed = dict(current)
+        for prm in parameters:
+            spec = P.SPEC_BY_NAME.get(prm.name)
+            if spec is None:
+                continue    # a ROS-side parameter (use_sim_time ...)
+            if not spec.live:
+                return SetParametersResult(successful=False, reason=f"'{prm.name}' is fixed at start-up "
+                                           "(restart the node to change it)")
+            value = list(prm.value) if spec.kind is list else prm.value
+            try:
+                proposed[prm.name] = spec.check(value)
+            except P.ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            P.check_consistency(proposed)
+            apply(proposed)
+        except (P.ParameterError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        current.clear()
+        current.update(proposed)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+# --- the inline loop ----------------------------------------------------------------
+class InlineLoop:
+    """WaitSet + take_message over the hot subscriptions of one or more nodes, in one thread.
+
+    ``add(sub, handler)``: messages of ``sub`` go to ``handler(msg)``.  ``run_until(done)``
+    waits, takes every ready message in subscription order, and every ``service_period``
+    seconds spins the executor once with zero timeout (parameters, services, slow timers).
+    ``deadline`` hooks (free-running simulator) get called when their time has come.
+    """
+
+    def __init__(self, executor: SingleThreadedExecutor, context=None, service_period: float = 0.005) -> None:
+        self.executor = executor
+        self.context = context or rclpy.get_default_context()
+        self.service_period = service_period
+        self._subs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._ws = None
+        self.tick: Callable[[float], float | None] | None = None   # returns seconds until next deadline
+
+    def add(self, sub, handler: Callable[[Any], None]) -> None:
+        self._subs.append((sub, handler))
+        self._ws = None
+
+    def _waitset(self):
+        if self._ws is None:
+            self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.context.handle)
+        return self._ws
+
+    def poll(self, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` for hot messages and handle all that are there; returns how many."""
+        ws = self._waitset()
+        ws.clear_entities()
+        for sub, _ in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(int(timeout_s * 1e9) if timeout_s > 0 else 0)
+        n = 0
+        for sub, handler in self._subs:
+            handle, mtype, raw = sub.handle, sub.msg_type, sub.raw
+            while True:
+                got = handle.take_message(mtype, raw)
+                if got is None:
+                    break
+                handler(got[0])
+                n += 1
+        return n
+
+    def run_until(self, done: Callable[[], bool], max_wait: float = 0.05) -> None:
+        last_service = time.monotonic()
+        executor = self.executor
+        while not done() and self.context.ok():
+            wait = max_wait
+            if self.tick is not None:
+                nxt = self.tick(time.monotonic())
+                if nxt is not None:
+                    wait = min(wait, max(nxt, 0.0))
+            self.poll(wait)
+            now = time.monotonic()
+            if now - last_service >= self.service_period:
+                last_service = now
+                executor.spin_once(timeout_sec=0.0)
+
+
+def wait_for_subscribers(pub_checks: Iterable[tuple[Any, int]], executor, timeout: float = 30.0,
+                         done: Callable[[], bool] | None = None) -> bool:
+    """Wait until each publisher has at least the given number of matched subscriptions."""
+    t_end = time.monotonic() + timeout
+    checks = list(pub_checks)
+    while time.monotonic() < t_end:
+        if all(pub.get_subscription_count() >= n for pub, n in checks):
+            return True
+        if done is not None and done():
+            return False
+        executor.spin_once(timeout_sec=0.02)
+    return False
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def node_values(values: Mapping[str, Any], role_prefixes: Iterable[str]) -> dict[str, Any]:
+    return {k: v for k, v in values.items() if any(k.startswith(p) for p in role_prefixes)}
