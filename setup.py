@@ -31,6 +31,8 @@ setup(
             "supervisor = fts_control.supervisor_node:main",
             "cell = fts_control.cell:main",
             "experiment = fts_control.experiment:main",
+            "identify = fts_control.identify:main",
+            "report = fts_control.report:main",
         ],
     },
 )

@@ -157,6 +157,8 @@ def encode(u: Sequence[float], eta_hat: float, iterations: int, fp: Mapping[str,
 
 def decode(data: bytes, name: str = "learned-signal file") -> LearnedState:
     """Parse and verify; PersistenceError says what is wrong."""
+    if not data:
+        raise PersistenceError(f"{name}: truncated: empty file")
     nl = data.find(b"\n", 0, MAX_HEADER)
     if nl < 0:
         if len(data) < MAX_HEADER and data.startswith(b"{"):

@@ -13,9 +13,8 @@ processed by the same code, once, in order (one thread).
 """
 from __future__ import annotations
 
-import math
 import time
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -168,6 +167,14 @@ class InlineLoop:
         return n
 
     def run_until(self, done: Callable[[], bool], max_wait: float = 0.05) -> None:
+        """Run until ``done()`` or the context shuts down (SIGINT): then return quietly."""
+        try:
+            self._run(done, max_wait)
+        except Exception:
+            if self.context.ok():
+                raise
+
+    def _run(self, done: Callable[[], bool], max_wait: float) -> None:
         last_service = time.monotonic()
         executor = self.executor
         while not done() and self.context.ok():
@@ -197,9 +204,53 @@ def wait_for_subscribers(pub_checks: Iterable[tuple[Any, int]], executor, timeou
     return False
 
 
-def finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+def wait_one(sub, context, timeout_s: float) -> None:
+    """Block until ``sub`` has a message or ``timeout_s`` passed (a one-entity WaitSet)."""
+    ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, context.handle)
+    ws.clear_entities()
+    ws.add_subscription(sub.handle)
+    ws.wait(int(timeout_s * 1e9))
 
 
-def node_values(values: Mapping[str, Any], role_prefixes: Iterable[str]) -> dict[str, Any]:
-    return {k: v for k, v in values.items() if any(k.startswith(p) for p in role_prefixes)}
+class SpindleInput:
+    """The spindle phase subscription + history: theta for each encoder sample.
+
+    The phase message for a sample travels on its own topic and may arrive just
+    after the encoder sample; ``theta_at`` then takes it from the subscription
+    directly, waiting up to ``catch_up`` seconds, before it gives up (None).
+    """
+
+    def __init__(self, sub, context, max_extrapolation: float, catch_up: float = 0.02) -> None:
+        from .spindle_phase import PhaseTracker
+        self.sub, self.context = sub, context
+        self.tracker = PhaseTracker()
+        self.max_ns = int(max_extrapolation * 1e9)
+        self.waits = max(1, int(catch_up / 0.001))
+
+    def on_message(self, msg) -> None:
+        if len(msg.position) and len(msg.velocity):
+            self.tracker.update(msg.position[0], msg.velocity[0], stamp_ns(msg.header.stamp))
+
+    def _ok(self, t_ns: int) -> bool:
+        tr = self.tracker
+        return tr.select(t_ns) and t_ns - tr.t_ns <= self.max_ns
+
+    def theta_at(self, t_ns: int) -> float | None:
+        """theta (rad) at t_ns, or None if no phase message within ``max_extrapolation`` before it."""
+        if self._ok(t_ns):
+            return self.tracker.at(t_ns)
+        sub = self.sub
+        for _ in range(self.waits):
+            while True:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    break
+                self.on_message(got[0])
+            if self._ok(t_ns):
+                return self.tracker.at(t_ns)
+            wait_one(sub, self.context, 0.001)
+        return None
+
+    @property
+    def omega(self) -> float:
+        return self.tracker.omega

@@ -1,15 +1,20 @@
 """The spindle angle at a sample time, from a lower-rate spindle phase stream.
 
 The simulator (or a CNC) publishes the spindle phase every few samples; the
-controller and the supervisor extrapolate theta = theta_m + omega_m (t - t_m) to
-each encoder sample.  At constant speed this is exact to rounding; with a speed
-ripple of +-5 % the error over 1 ms is below 1e-6 rad (0.5 nm of tool path).
+controller and the supervisor extrapolate theta = theta_m + omega_m (t - t_m) from
+the latest phase message at or before each encoder sample.  At constant speed this
+is exact to rounding; with a speed ripple of +-5 % the error over 1 ms is below
+1e-6 rad (0.5 nm of tool path).  A short history is kept, so a consumer that lags
+behind the sample stream (a supervisor on a busy machine) still uses the phase
+message that belongs to each sample, not a newer one.
+
 An angle within 1e-9 revolution of the index counts as past it, the same rule as
 the simulated spindle (fts_sim.spindle), so both see the index on the same sample.
 """
 from __future__ import annotations
 
 import math
+from collections import deque
 
 TWO_PI = 2.0 * math.pi
 
@@ -21,19 +26,42 @@ def wrap(theta: float) -> float:
 
 
 class PhaseTracker:
-    __slots__ = ("theta", "omega", "t_ns", "valid")
+    """Phase messages in, theta at any recent sample time out."""
 
-    def __init__(self) -> None:
+    def __init__(self, history: int = 2000) -> None:
+        self._hist: deque[tuple[int, float, float]] = deque(maxlen=history)
         self.theta = 0.0
         self.omega = 0.0
         self.t_ns = 0
-        self.valid = False
+
+    @property
+    def valid(self) -> bool:
+        return bool(self._hist)
+
+    @property
+    def newest_ns(self) -> int:
+        return self._hist[-1][0] if self._hist else -1
 
     def update(self, theta: float, omega: float, t_ns: int) -> None:
-        self.theta, self.omega, self.t_ns, self.valid = theta, omega, t_ns, True
+        h = self._hist
+        if h and t_ns <= h[-1][0]:
+            return                          # duplicate or out of order: keep the stream monotonic
+        h.append((t_ns, theta, omega))
+        if len(h) == 1:
+            self.t_ns, self.theta, self.omega = t_ns, theta, omega
+
+    def select(self, t_ns: int) -> bool:
+        """Make the newest message at or before t_ns current; False if there is none."""
+        h = self._hist
+        while len(h) > 1 and h[1][0] <= t_ns:
+            h.popleft()
+        if not h or h[0][0] > t_ns:
+            return False
+        self.t_ns, self.theta, self.omega = h[0]
+        return True
 
     def at(self, t_ns: int) -> float:
-        """theta at t_ns (rad, [0, 2 pi))."""
+        """theta at t_ns (rad, [0, 2 pi)) from the current message (call select first)."""
         dt = (t_ns - self.t_ns) * 1e-9
         if dt == 0.0:
             return self.theta

@@ -184,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         loop = rt.InlineLoop(ex)
         loop.add(node.sub_cmd, node.on_command)
         loop.tick = node.tick
-        checks = [(node.pub_enc, node.p["expect_subscribers"])]
+        n = node.p["expect_subscribers"]
+        checks = [(node.pub_enc, n), (node.pub_spindle, n)]
         if not rt.wait_for_subscribers(checks, ex, node.p["start_timeout"]):
             node.get_logger().error("peers did not appear: no start")
             return 1
