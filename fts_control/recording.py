@@ -108,6 +108,16 @@ class _Template:
             args[i] = v
         return self._struct.pack(*args)
 
+    def unpack(self, raw: bytes | memoryview) -> tuple | None:
+        """The slot values of a message of this exact layout, or None if ``raw`` has another layout."""
+        if len(raw) != self.size:
+            return None
+        vals = self._struct.unpack(raw)
+        for a, v in zip(self._args, vals):
+            if a is not None and a != v:
+                return None
+        return tuple(vals[i] for i in self._var)
+
 
 def _joint_state_template(typestore: Any, names: tuple[str, ...], fields: Iterable[str]) -> _Template:
     """Template of a JointState with ``names`` and one float64 per name in each of ``fields``."""

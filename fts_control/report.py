@@ -33,7 +33,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .metrics import ErrorAccumulator, IterationMetrics, header, row
-from .recording import JOINT_STATE, NAMES, PEAK_KEY, SAMPLE_TIME_KEY, TYPES, topic_name
+from .recording import JOINT_STATE, NAMES, PEAK_KEY, SAMPLE_TIME_KEY, TYPES, _joint_state_template, topic_name
 
 TWO_PI = 2.0 * math.pi
 DEFAULT_TS = 1e-4                           # contract: t_k = k * 1e-4 s
@@ -235,23 +235,51 @@ def load_bag(path: str | Path, namespace: str | None = None) -> BagData:
                    problems, notes)
 
 
+def _fast_reader(typestore: Any, key: str, msg: Any) -> tuple[Any, list[int | None]] | None:
+    """A template for messages laid out like ``msg`` (the recorder's layout) and the slot of each column."""
+    names = tuple(msg.name)
+    n = len(names)
+    lens = {f: len(getattr(msg, f)) for f in ("position", "velocity", "effort")}
+    if msg.header.frame_id or any(v not in (0, n) for v in lens.values()):
+        return None
+    fields = [f for f in ("position", "velocity", "effort") if lens[f] == n and n]
+    try:
+        tpl = _joint_state_template(typestore, names, fields)
+    except RuntimeError:
+        return None
+    slots = [2 + fields.index(fld) * n + names.index(joint) if fld in fields and joint in names else None
+             for _, fld, joint in COLUMNS[key]]
+    return tpl, slots
+
+
 def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: str,
                        problems: list[str], notes: list[str]) -> dict[str, Topic]:
+    """Stamps and columns of the JointState topics; messages of the recorder's fixed layout are
+    unpacked by a template (checked byte for byte), any other layout goes through the typestore."""
     conns = [c for c in reader.connections if c.id in wanted]
     stamps: dict[str, list[int]] = {k: [] for k in set(wanted.values())}
     values: dict[str, list[list[float]]] = {k: [] for k in stamps}
     index_cache: dict[tuple[str, tuple[str, ...]], list[tuple[str, int | None]]] = {}
+    fast: dict[int, Any] = {}
     bad: dict[str, int] = {}
-    absent: dict[tuple[str, str], int] = {}
     nan = math.nan
     deserialize = typestore.deserialize_cdr
     for conn, _, raw in reader.messages(connections=conns):
         key = wanted[conn.id]
+        f = fast.get(conn.id)
+        if f is not None:
+            vals = f[0].unpack(raw)
+            if vals is not None:
+                stamps[key].append(vals[0] * 1_000_000_000 + vals[1])
+                values[key].append([nan if j is None else vals[j] for j in f[1]])
+                continue
         try:
             msg = deserialize(raw, JOINT_STATE)
         except Exception:  # noqa: BLE001 - a corrupt message: count it, go on
             bad[key] = bad.get(key, 0) + 1
             continue
+        if conn.id not in fast:
+            fast[conn.id] = _fast_reader(typestore, key, msg)
         names = tuple(msg.name)
         idx = index_cache.get((key, names))
         if idx is None:
@@ -261,7 +289,6 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
         for (col, _, joint), (fld, i) in zip(COLUMNS[key], idx):
             arr = getattr(msg, fld)
             if i is None or i >= len(arr):
-                absent[(key, f"{fld}[{joint}]")] = absent.get((key, f"{fld}[{joint}]"), 0) + 1
                 row_.append(nan)
             else:
                 row_.append(float(arr[i]))
@@ -270,8 +297,6 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
         values[key].append(row_)
     for key, n in bad.items():
         problems.append(f"topic {topic_name(ns, key)}: {n} message(s) could not be deserialized as {JOINT_STATE}")
-    for (key, what), n in absent.items():
-        notes.append(f"topic {topic_name(ns, key)}: {n} message(s) without {what}")
     out = {}
     for key in stamps:
         t = np.asarray(stamps[key], dtype=np.int64)
@@ -283,6 +308,10 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
             notes.append(f"topic {topic_name(ns, key)}: {len(order) - len(first)} duplicate stamp(s), "
                          "first message kept")
         v = v[first]
+        for j, (col, fld, joint) in enumerate(COLUMNS[key]):
+            n_absent = int(np.isnan(v[:, j]).sum())
+            if n_absent and key not in ("controller_state", "metrics"):      # NaN is a value there
+                notes.append(f"topic {topic_name(ns, key)}: {n_absent} message(s) without {fld} of '{joint}'")
         out[key] = Topic(topic_name(ns, key), t, {c: v[:, j] for j, (c, _, _) in enumerate(COLUMNS[key])})
     return out
 
@@ -385,8 +414,8 @@ def analyse(data: BagData) -> Report:
             if ended is None:           # after the last cut
                 ended = cuts[-1][1] + 1 if cuts else first_number
             start_ok = a > 0 or any(i <= 0 for i, _ in cuts) or starts_at_wrap
-            end_ok = b < n or any(i >= n for i, _ in cuts) or (
-                theta is not None and theta[-1] + omega[-1] * ts >= TWO_PI)
+            end_ok = b < n or any(i >= n for i, _ in cuts) or (   # the next sample wraps (1e-6 step slack)
+                theta is not None and theta[-1] + omega[-1] * ts * (1.0 + 1e-6) >= TWO_PI)
             reasons = []
             if not start_ok:
                 reasons.append("the recording starts inside it")
@@ -455,7 +484,8 @@ def _f(x: float | None, w: int, p: int = 2, pct: bool = False) -> str:
     return f"{x:>{w - 1}.{p}f}%" if pct else f"{x:>{w}.{p}f}"
 
 
-def print_table(rep: Report, file: Any = sys.stdout) -> None:
+def print_table(rep: Report, file: Any = None) -> None:
+    file = file or sys.stdout
     d = rep.data
     n_complete = sum(s.status == "complete" for s in rep.segments)
     n_seg = sum(s.samples > 0 for s in rep.segments)
@@ -528,7 +558,7 @@ def build_figures(rep: Report, window: float = 0.05) -> tuple[dict[str, Any], li
         i1 = min(i1, s.i1)
         sl = slice(s.i0, i1)
         fig, (ax, ax_e) = _figure(f"Tracking of the reference, {_label(s)}: first {(i1 - s.i0) * rep.ts * 1e3:.0f} ms",
-                                  rows=2)
+                                  rows=2, sharex=False)
         ax.plot(t[sl], rep.y_d[sl] * 1e6, "k--", lw=1.2, label="reference y_d")
         if rep.y is not None:
             ax.plot(t[sl], rep.y[sl] * 1e6, lw=0.9, label="encoder y (fts_z)")
@@ -536,6 +566,7 @@ def build_figures(rep: Report, window: float = 0.05) -> tuple[dict[str, Any], li
         if rep.y_true is not None:
             ax.plot(t[sl], rep.y_true[sl] * 1e6, lw=0.9, alpha=0.8, label="true position (fts_z_true)")
             ax_e.plot(t[sl], (rep.y_true[sl] - rep.y_d[sl]) * 1e9, lw=0.8, label="true position - y_d")
+        ax.set_xlabel("time (s)")
         ax.set_ylabel("position (µm)")
         ax.legend(loc="upper right", fontsize=8)
         ax_e.set_xlabel("time (s)")

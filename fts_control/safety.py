@@ -134,6 +134,8 @@ class Watchdog:
       sample and on :meth:`check`;
     * missing: a gap of more than ``timeout_s`` between the stamps of two valid
       samples (samples lost upstream, even if the survivors arrive on time);
+    * clock backwards: ``now_s`` more than ``timeout_s`` before the last valid
+      sample's (sim time restarted): the stale check could never fire again;
     * spindle stopped: omega < ``stop_omega`` for more than ``stop_time_s``.
       Armed only once the spindle has run above the threshold since start-up or
       the last reset: a spindle that has not started yet has not stopped.
@@ -201,6 +203,8 @@ class Watchdog:
             age = now_s - self._last_now
             if age > self._timeout_cmp:
                 return self.trip(f"stale: no valid sample for {age:.6g} s (timeout {self.timeout_s:.6g} s)", now_s)
+            if age < -self._timeout_cmp:
+                return self._backwards(age, now_s)
         else:
             self._armed = True
             self.state = OK
@@ -227,7 +231,12 @@ class Watchdog:
             age = now_s - self._last_now
             if age > self._timeout_cmp:
                 return self.trip(f"stale: no valid sample for {age:.6g} s (timeout {self.timeout_s:.6g} s)", now_s)
+            if age < -self._timeout_cmp:
+                return self._backwards(age, now_s)
         return True
+
+    def _backwards(self, age: float, now_s: float) -> bool:
+        return self.trip(f"clock went backwards by {-age:.6g} s (restarted time source?)", now_s)
 
 
 class OutputLimiter:

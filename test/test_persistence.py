@@ -59,6 +59,17 @@ def test_round_trip_is_exact(saved):
     assert math.isfinite(st.saved_at)
 
 
+def test_asmc_state_has_no_signal_only_eta_hat(tmp_path):
+    p = P.load("nominal", overrides={"law": "asmc"})
+    c = Controller(p)
+    fp = S.fingerprint(p)
+    S.save(tmp_path / "a.bin", [], 3.5, 0, fp)
+    st = S.load(tmp_path / "a.bin", fp)
+    assert st.u == [] and st.eta_hat == 3.5
+    st.apply(c)
+    assert c.law.eta_hat == 3.5
+
+
 def test_no_file_is_none(tmp_path):
     assert S.load(tmp_path / "absent.bin", FP) is None
 

@@ -75,6 +75,13 @@ def test_guard_accepts_edges_of_the_ranges():
     assert g.check(0.0, 1.0, W, 0) and g.accepted == 1
 
 
+def test_guard_takes_other_integer_stamps():
+    np = pytest.importorskip("numpy")
+    g = InputGuard()
+    assert g.check(0.0, 1.0, W, np.int64(7)) and g.last_stamp == 7 and type(g.last_stamp) is int
+    assert not g.check(0.0, 1.0, W, np.int64(7)) and g.counts["stamp_duplicate"] == 1
+
+
 # -- Watchdog -------------------------------------------------------------------------------------------
 def test_watchdog_waits_for_the_first_sample_then_detects_stale():
     wd = Watchdog(2 * TS)
@@ -126,6 +133,13 @@ def test_watchdog_latches_keeps_the_first_reason_and_resets():
     wd.reset()
     assert wd.state == WAITING and not wd.faulted and wd.reason == ""
     assert wd.sample(2 * NS, 5.0, W) and wd.state == OK         # restarts on the next sample
+
+
+def test_watchdog_clock_backwards_faults():
+    wd = Watchdog(2 * TS)
+    wd.sample(0, 10.0, W)
+    assert wd.check(10.0 - TS)                                  # within the tolerance of a timeout
+    assert not wd.check(1.0) and wd.reason.startswith("clock went backwards")
 
 
 def test_watchdog_inf_disables():
@@ -233,6 +247,30 @@ def test_reset_fault_resumes_and_learning_returns_after_one_boundary():
         sc.step(*smp)
     assert c.ilc.iterations > iters                              # full revolutions learn again
     assert sc.status()["learning_resumes_at_boundary"] is None and sc.faults == 1
+
+
+def test_reset_fault_accepts_a_restarted_clock():
+    sc, c = make_safe()
+    s = good_samples(300)
+    for smp in s[200:]:
+        sc.step(*smp)
+    for smp in s[:5]:                                          # the simulator restarted at t = 0
+        sc.step(*smp)
+    assert sc.faulted and sc.status()["rejected_by"]["stamp_backwards"] >= 1
+    assert sc.status()["fault_reason"].startswith("clock went backwards")
+    sc.reset_fault()
+    steps = sc.steps
+    for smp in s[5:20]:
+        sc.step(*smp)
+    assert sc.steps == steps + 15 and sc.status()["state"] == OK
+
+
+def test_set_output_range_moves_both_clamps():
+    sc, c = make_safe(slew=1e9)
+    sc.set_output_range(-1.0, 2.0)
+    assert (c.u_min, c.u_max, sc.limiter.u_min, sc.limiter.u_max) == (-1.0, 2.0, -1.0, 2.0)
+    for smp in good_samples(50):
+        assert -1.0 <= sc.step(*smp) <= 2.0
 
 
 def test_spindle_stop_faults():

@@ -1,0 +1,81 @@
+"""Helpers for the tests that go over real DDS: an isolated domain per test, node processes, a probe node."""
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+_ids = itertools.count((os.getpid() * 7) % 90)
+
+
+def isolated_env(domain: int | None = None) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain if domain is not None else 120 + next(_ids) % 100)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["FTS_CONFIG_DIR"] = str(ROOT / "config")
+    return env
+
+
+def scenario(name: str = "nominal") -> str:
+    return str(ROOT / "config" / "scenarios" / f"{name}.yaml")
+
+
+def start(module: str, args: list[str], env: dict) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", module] + args, env=env, cwd=str(ROOT),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop(*procs: subprocess.Popen, timeout: float = 10.0) -> list[int]:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    codes = []
+    for p in procs:
+        try:
+            codes.append(p.wait(timeout=timeout))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            codes.append(-9)
+    return codes
+
+
+class Probe:
+    """An rclpy context + node in the test process, on the test's domain."""
+
+    def __init__(self, env: dict, name: str = "probe") -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, cond, timeout: float) -> bool:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if cond():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return cond()
+
+    def call(self, srv_type, name: str, request, timeout: float = 10.0):
+        cli = self.node.create_client(srv_type, name)
+        if not self.spin_until(cli.service_is_ready, timeout):
+            raise TimeoutError(f"service {name} not available")
+        fut = cli.call_async(request)
+        self.spin_until(fut.done, timeout)
+        return fut.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
