@@ -72,6 +72,8 @@ def run_composed(args: list[str], namespace: str) -> int:
         sim.start()
         loop.run_until(lambda: sup.done or sim.done)
         wall = time.monotonic() - t0
+        if not rclpy.ok():
+            return 0
         for _ in range(10):
             ex.spin_once(timeout_sec=0.005)
         print(f"# {sim.plant.k} samples in {wall:.2f} s wall: {sim.plant.k / wall:.0f} samples/s "

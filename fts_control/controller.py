@@ -61,14 +61,23 @@ class Controller:
         self.reset_state()
 
     def reset_state(self) -> None:
-        """Forget the feedback state (not the learned signal)."""
+        """Forget the feedback state (not the learned signal, not eta_hat)."""
+        eta = getattr(self.law, "eta_hat", None)
         self.law.reset()
+        if eta is not None and math.isfinite(eta):
+            self.law.eta_hat = eta
         self.observer.reset()
         self._theta_prev = math.nan
         self.u = 0.0
         self.yd = 0.0
         self.e = 0.0
         self.u_ilc = 0.0
+
+    def amend_output(self, u: float) -> None:
+        """An outer limiter (fts_control.safety) sent ``u`` instead of this sample's command."""
+        self.observer.amend(self.u, u)
+        self.u = u
+        self.law.hold = True
 
     def reset_learning(self) -> None:
         if self.ilc is not None:

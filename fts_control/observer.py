@@ -100,6 +100,16 @@ class DelayPredictor:
                       phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u,
                       x2]
 
+    def amend(self, u_old: float, u_new: float) -> None:
+        """The command sent at this sample was ``u_new``, not ``u_old`` (an outer limiter changed it)."""
+        if self.delay:
+            self._sent[-1] = u_new
+        elif u_old == u_old:
+            d = u_new - u_old
+            g = self._gam
+            self.x[0] += g[0] * d
+            self.x[1] += g[1] * d
+
     @property
     def disturbance(self) -> float:
         return self.x[2]

@@ -118,7 +118,7 @@ def _s(*args, **kw) -> Spec:
 
 SPECS: tuple[Spec, ...] = (
     # --- shared -----------------------------------------------------------
-    _s("scenario", "nominal", "scenario name, for logs and the learned-signal fingerprint"),
+    _s("scenario", "nominal", "scenario name (a label for logs and reports)"),
     _s("sample_time", SAMPLE_TIME, "control period in s (paper §5.1: 10 kHz)", 1e-5, 1e-2),
     _s("samples_per_iteration", 5000, "ILC memory length: samples (angle bins) in one iteration = "
        "one spindle revolution (paper §5.3: 0.5 s at 10 kHz)", 100, 200000),
@@ -202,6 +202,24 @@ SPECS: tuple[Spec, ...] = (
     _s("convergence_rms_nm", 0.0, "supervisor: converged when e_rms changes by less than this over "
        "convergence_window iterations, nm (0 = off)", 0.0, 1e6, node="supervisor"),
     _s("convergence_window", 3, "supervisor: iterations for the convergence test", 1, 1000, node="supervisor"),
+    # --- safety / persistence (controller) -----------------------------------
+    _s("safety.safe_voltage", 0.0, "output on a fault, ramped to at safety.slew_rate, V", -10.0, 10.0,
+       node="controller", live=True),
+    _s("safety.slew_rate", 2.0e4, "output slew-rate limit, V/s (nominal runs reach 7e3 V/s: 0.7 V per sample)",
+       1.0, 1e7, node="controller", live=True),
+    _s("safety.watchdog_timeout", 2e-4, "fault when no valid sample for this long, or the stamps jump by more, s "
+       "(2 sample periods; raise it on a non-real-time host)", 1e-5, 10.0, node="controller"),
+    _s("safety.spindle_stop_omega", 1.0, "spindle counts as stopped below this speed, rad/s", 0.0, 1000.0,
+       node="controller"),
+    _s("safety.spindle_stop_time", 0.1, "fault when the spindle is stopped for longer than this, s", 0.0, 60.0,
+       node="controller"),
+    _s("safety.y_max", 1e-3, "encoder sample rejected when |y| exceeds this, m", 1e-6, 0.1, node="controller"),
+    _s("safety.omega_max", 1200.0, "spindle sample rejected when omega exceeds this, rad/s", 1.0, 1e4,
+       node="controller"),
+    _s("persistence.path", "", "file of the learned signal (u_ILC, eta_hat); empty = not persisted",
+       node="controller"),
+    _s("persistence.save_period", 0.0, "minimum time between saves of the learned signal, s (0: every "
+       "iteration boundary)", 0.0, 3600.0, node="controller", live=True),
     # --- plant / simulator --------------------------------------------------
     _s("plant.a1", PAPER_A1, "identified plant a1, 1/s^2 (eq. 39)", 1.0, 1e10, node="simulator"),
     _s("plant.a2", PAPER_A2, "identified plant a2, 1/s (eq. 39)", 0.0, 1e6, node="simulator"),
@@ -287,6 +305,12 @@ def check_consistency(p: Mapping[str, Any]) -> None:
     if len(p["reference.harmonic_amplitudes"]) != n or len(p["reference.harmonic_phases"]) != n:
         raise ParameterError("parameters 'reference.harmonic_orders', 'reference.harmonic_amplitudes' and "
                              "'reference.harmonic_phases' must have the same length")
+    if not p["u_min"] <= p["safety.safe_voltage"] <= p["u_max"]:
+        raise ParameterError(f"parameter 'safety.safe_voltage' ({p['safety.safe_voltage']}) must lie in "
+                             f"[u_min, u_max] = [{p['u_min']}, {p['u_max']}]")
+    if p["safety.watchdog_timeout"] < p["sample_time"]:
+        raise ParameterError(f"parameter 'safety.watchdog_timeout' ({p['safety.watchdog_timeout']}) must be at "
+                             f"least one sample_time ({p['sample_time']})")
     if len(p["multi_freq.orders"]) != len(p["multi_freq.amplitudes"]):
         raise ParameterError("parameters 'multi_freq.orders' and 'multi_freq.amplitudes' must have the "
                              "same length")

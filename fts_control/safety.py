@@ -426,7 +426,7 @@ class SafeController:
         ctrl.law.hold = True
         if uc != uc:
             self.watchdog.trip("controller output non-finite", now_s)
-        _amend_command(ctrl, uc, u)
+        ctrl.amend_output(u)
 
     def _fault_output(self, max_step: float) -> float:
         if not self._in_fault:
@@ -475,10 +475,7 @@ class SafeController:
         self._in_fault = False
         ctrl = self.controller
         law = ctrl.law
-        eta = getattr(law, "eta_hat", None)
-        ctrl.reset_state()
-        if eta is not None and math.isfinite(eta):
-            law.eta_hat = eta
+        ctrl.reset_state()                  # keeps eta_hat
         if ctrl.ilc is not None:
             ctrl.ilc.clear_trace()
         self._resume_at = ctrl.boundaries + 1
@@ -509,29 +506,6 @@ class SafeController:
             "eta_hat": ctrl.eta_hat,
             "ilc_iterations": ctrl.ilc.iterations if ctrl.ilc is not None else 0,
         }
-
-
-def _amend_command(ctrl: Any, commanded: float, sent: float) -> None:
-    """Tell the controller's predictor that ``sent``, not ``commanded``, went to the DAC.
-
-    The predictor (observer.DelayPredictor) integrates the commands it was
-    given; a slew-limited output it does not know about biases x1, x2.  This
-    reaches into its state (the queued command, or for delay 0 the prior,
-    which is linear in u); a ``Controller.amend_output(u)`` in the core would
-    be the clean form.
-    """
-    ctrl.u = sent
-    obs = getattr(ctrl, "observer", None)
-    if obs is None:
-        return
-    if obs.delay:
-        obs._sent[-1] = sent
-    elif commanded == commanded:
-        d = sent - commanded
-        g = obs._gam
-        x = obs.x
-        x[0] += g[0] * d
-        x[1] += g[1] * d
 
 
 def _bench(n: int = 200000) -> None:  # pragma: no cover - a measurement, run by hand

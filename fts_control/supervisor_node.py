@@ -190,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         loop.add(node.sub_enc, node.on_encoder)
         loop.run_until(lambda: node.done)
         for _ in range(20):           # let the last messages go out
+            if not rclpy.ok():
+                break
             ex.spin_once(timeout_sec=0.01)
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):

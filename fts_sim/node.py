@@ -194,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
                 ex.spin_once(timeout_sec=0.02)
         node.start()
         loop.run_until(lambda: node.done)
+        if not rclpy.ok():            # SIGINT: rclpy has shut the context down already
+            return 0
         node.publish_diagnostics()
         node.get_logger().info(f"done: {node.plant.k} samples, {node.rate():.0f} samples/s, "
                                f"{node.missing_commands} missing, {node.late_commands} late, "

@@ -88,6 +88,7 @@ def _synthetic(path, n, omit=(), **kw):
 
 # -- recording ----------------------------------------------------------------
 def test_template_serialization_is_the_typestore_s():
+    """The recorder's fixed-layout messages are byte for byte what the typestore writes."""
     t = TS.types
     for names, fields, vals in ((("fts_z", "fts_z_true"), ("position",), [1.25e-6, -3e-9]),
                                 (("spindle",), ("position", "velocity"), [6.2, 12.566]),
@@ -101,6 +102,9 @@ def test_template_serialization_is_the_typestore_s():
                                             frame_id=""), name=list(names), **arrays)
         ref = bytes(TS.serialize_cdr(msg, "sensor_msgs/msg/JointState", little_endian=True))
         assert tpl.pack(3, 123_400_000, *vals) == ref
+        assert tpl.unpack(ref) == (3, 123_400_000, *vals)       # the report's fast path
+        other = _joint_state_template(TS, tuple(x.upper() for x in names), fields).pack(3, 0, *vals)
+        assert tpl.unpack(other) is None
 
 
 def test_record_offline_mirrors_experiment_run(params, recorded):

@@ -369,8 +369,9 @@ def test_any_input_gives_bounded_slew_limited_finite_output_and_finite_learning(
     for ev in events:
         if ev[0] == "run":
             _, n, amp, bins = ev
-            expanded += [("sample", amp * math.sin(20 * (k + 1) * bins * TWO_PI / N_BINS), ("adv", bins * TWO_PI / N_BINS),
-                          bins * TWO_PI / (N_BINS * TS), NS, TS, False) for k in range(n)]
+            dth = bins * TWO_PI / N_BINS
+            expanded += [("sample", amp * math.sin(20 * k * dth), ("adv", dth), dth / TS, NS, TS, False)
+                         for k in range(1, n + 1)]
         else:
             expanded.append(ev)
     for ev in expanded:
