@@ -30,6 +30,9 @@ def ros_args(scenario: str, profile: str, files: list[str], law: str, iterations
     for f in files:
         args += ["--params-file", f]
     args += ["-p", f"law:={law}", "-p", f"iterations:={iterations}", "-p", f"mode:={mode}"]
+    if mode == "free_running":
+        # the watchdog runs on the wall clock, with a timeout a non-real-time host can keep
+        args += ["-p", "safety.time_base:=wall", "-p", "safety.watchdog_timeout:=0.05"]
     return args + extra
 
 
@@ -40,7 +43,7 @@ def run_composed(args: list[str], namespace: str) -> int:
     from fts_sim.node import SimulatorNode
 
     from . import rt
-    from .controller_node import ControllerNode
+    from .controller_node import ControllerNode, autostart
     from .supervisor_node import SupervisorNode
 
     rclpy.init(args=["fts_cell"] + args)
@@ -52,6 +55,9 @@ def run_composed(args: list[str], namespace: str) -> int:
         except (P.ParameterError, ValueError) as exc:
             print(f"cell: {exc}", file=sys.stderr)
             return 2
+        if not autostart(ctl):
+            print(f"cell: controller: {ctl.config_error or 'activation refused'}", file=sys.stderr)
+            return 2
         ex = SingleThreadedExecutor()
         for n in (sim, ctl, sup):
             ex.add_node(n)
@@ -62,7 +68,7 @@ def run_composed(args: list[str], namespace: str) -> int:
         loop.add(sup.sub_spindle, sup.on_spindle)
         loop.add(sup.sub_enc, sup.on_encoder)
         loop.add(sim.sub_cmd, sim.on_command)
-        loop.tick = sim.tick
+        loop.tick = lambda now: min((t for t in (sim.tick(now), ctl.tick(now)) if t is not None), default=None)
         n = sim.p["expect_subscribers"]
         if not rt.wait_for_subscribers([(sim.pub_enc, n), (sim.pub_spindle, n), (ctl.pub_cmd, 1)], ex,
                                        sim.p["start_timeout"]):

@@ -1,90 +1,222 @@
-"""The controller node: encoder + spindle phase in, voltage command out.
+"""The controller node: encoder + spindle phase in, voltage command out.  A managed (lifecycle) node.
 
     ros2 run fts_control controller --ros-args --params-file config/scenarios/nominal.yaml -p law:=ilc_asmc
 
-A thin shell around :class:`fts_control.controller.Controller` (the same object
-the offline experiment runs, so both give the same numbers):
+A thin shell around :class:`fts_control.safety.SafeController` wrapping
+:class:`fts_control.controller.Controller` (the same objects the offline experiment
+runs, so both give the same numbers):
 
+* lifecycle: **configure** reads and validates every parameter, the tool path and the
+  learned-signal file, and builds the core, or fails naming the parameter and its
+  allowed range (the node never runs half-configured); **activate** starts the
+  output; **deactivate** ramps the output to ``safety.safe_voltage`` at
+  ``safety.slew_rate`` and holds it there.  With ``autostart`` (default) the node
+  configures and activates itself, so plain ``ros2 run`` works; a start-up fault
+  then ends the process with exit code 2;
 * ``encoder`` (every sample) and ``spindle`` (lower rate; theta is extrapolated to
   each encoder stamp, :mod:`fts_control.spindle_phase`) are taken inline
-  (:class:`fts_control.rt.InlineLoop`), each encoder sample answered exactly once,
+  (:class:`fts_control.rt.InlineLoop`); every encoder sample is answered exactly once,
   in order, by one ``command`` with the sample's stamp;
 * the command is a ``sensor_msgs/JointState`` (name ``fts_piezo``): ``effort`` = the
   DAC voltage, ``position`` = the reference y_d at that sample.  JointState is the
   common_interfaces type that carries a header and names its actuator, as
   ros2_control does; carrying y_d makes a recording self-contained;
+* bad input (NaN, Inf, out of range, duplicate or out-of-order stamps) is rejected,
+  counted and answered with the held output; a watchdog fault (samples missing or
+  stale, spindle stopped, non-finite output) ramps to the safe voltage, freezes
+  learning and eta_hat, reports ERROR on ``/diagnostics`` and stays latched until
+  ``~/reset_fault``;
 * ``iteration_boundary`` (from the supervisor) arms learning at the next spindle
   index; without the supervisor, learning stops (the learned signal keeps playing);
+* the learned signal is saved atomically at iteration boundaries
+  (``persistence.path``) and loaded at configure if it matches;
 * gains are live parameters (``ros2 param set``), validated against the parameter
-  table and refused with the reason; services ``~/reset_learning`` (Trigger) and
-  ``~/set_learning`` (SetBool: true = learn, false = freeze).
+  table and refused with the reason; services ``~/reset_learning`` (Trigger),
+  ``~/set_learning`` (SetBool: true = learn, false = freeze), ``~/reset_fault`` (Trigger).
 """
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from . import params as P
-from . import rt
+from . import persistence, rt
 from .controller import Controller
+from .safety import SafeController
+
+ROLES = ["controller"]
 
 
-class ControllerNode(Node):
+class ControllerNode(LifecycleNode):
     def __init__(self, name: str = "controller", namespace: str = "", **kw: Any) -> None:
         super().__init__(name, namespace=namespace, **kw)
-        self.p = rt.declare_parameters(self, ["controller"])
-        self.core = Controller(self.p)
-        self.core.require_arming = self.p["require_arming"]
-        self.ts_ns = int(round(self.p["sample_time"] * 1e9))
-        self.state_div = 10
+        self.start_errors: list[str] = []
+        self.p = rt.declare_parameters(self, ROLES, errors=self.start_errors)
+        self.declare_parameter("autostart", True)
+        self.ts_ns = int(round(float(self.p.get("sample_time", 1e-4)) * 1e9))
 
         self.pub_cmd = self.create_publisher(JointState, "command", rt.QOS_SAMPLES)
         self.pub_state = self.create_publisher(JointState, "controller_state", rt.QOS_STATE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)
         self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES)
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_STATE)
-        self.spindle = rt.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
         self.sub_boundary = self.create_subscription(JointState, "iteration_boundary", self.on_boundary,
                                                      rt.QOS_LATCHED)
+        self.spindle = rt.SpindleInput(self.sub_spindle, self.context, self.p.get("max_extrapolation", 0.01))
         self.create_service(Trigger, "~/reset_learning", self._srv_reset)
         self.create_service(SetBool, "~/set_learning", self._srv_set_learning)
-        rt.live_parameter_guard(self, self.p, self.core.apply_gains)
+        self.create_service(Trigger, "~/reset_fault", self._srv_reset_fault)
+        rt.live_parameter_guard(self, self.p, self._apply_live)
         self.create_timer(1.0, self.publish_diagnostics)
 
         self._cmd = JointState(name=["fts_piezo"], position=[0.0], effort=[0.0])
         self._state = JointState(name=["eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"], position=[0.0] * 5)
+        self.state_div = 10
+        self.core: Controller | None = None
+        self.safe: SafeController | None = None
+        self.saver: persistence.BackgroundSaver | None = None
+        self.active = False
         self.samples = 0
-        self.no_phase = 0          # samples that came before any usable spindle phase
+        self.no_phase = 0
         self.last_boundary = -1
-        self._k_last = -1
+        self.loaded_iterations = 0
+        self.persistence_note = ""
+        self.config_error = ""
+        self._learned_seen = 0
+        self._wall = False
+        self._last_t_ns = 0
+        self._last_wall = 0.0
 
-    # -- per sample -----------------------------------------------------------------
+    # -- lifecycle ---------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            if self.start_errors:
+                raise P.ParameterError("; ".join(self.start_errors))
+            p = rt.current_values(self, ROLES)
+            core = Controller(p)                       # builds and checks the tool path too
+            core.require_arming = p["require_arming"]
+            safe = SafeController.from_params(p, core)
+        except (P.ParameterError, ValueError, OSError) as exc:
+            self.config_error = str(exc)
+            self.get_logger().error(f"configure refused: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.p.clear()
+        self.p.update(p)
+        self.core, self.safe = core, safe
+        self._wall = p["safety.time_base"] == "wall"
+        self.spindle.max_ns = int(p["max_extrapolation"] * 1e9)
+        self._restore(p)
+        self.config_error = ""
+        self.get_logger().info(f"configured: law {p['law']}, scenario {p['scenario']}"
+                               + (f", {self.persistence_note}" if self.persistence_note else ""))
+        return TransitionCallbackReturn.SUCCESS
+
+    def _restore(self, p: dict) -> None:
+        """Load the learned signal if it was learned under this configuration; keep a refused file."""
+        self.saver = None
+        path = p["persistence.path"]
+        if not path or self.core is None:
+            return
+        fp = persistence.fingerprint(p, self.core.path.fingerprint)
+        persistence.remove_stale_temp_files(path)
+        try:
+            state = persistence.load(path, fp)
+        except persistence.PersistenceError as exc:
+            kept = persistence.quarantine(path)
+            self.persistence_note = f"learned-signal file refused ({exc}); kept as {kept}, starting fresh"
+            self.get_logger().error(self.persistence_note)
+            state = None
+        if state is not None:
+            state.apply(self.core)
+            self.loaded_iterations = state.iterations
+            self.persistence_note = f"resumed {state.iterations} learned iterations from {path}"
+        self._learned_seen = self.core.learned
+        self.saver = persistence.BackgroundSaver.from_params(p, fp)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.safe is None:
+            return TransitionCallbackReturn.FAILURE
+        self.active = True
+        self.get_logger().info("active: output on")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False                          # samples now ramp to the safe voltage
+        self.get_logger().info(f"inactive: output ramps to {self.p['safety.safe_voltage']} V")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close_saver()
+        self.core = self.safe = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self._close_saver()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _close_saver(self) -> None:
+        if self.saver is not None:
+            self.saver.close(timeout=5.0)
+            self.saver = None
+
+    # -- per sample -----------------------------------------------------------------------
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)
 
     def on_encoder(self, msg: JointState) -> None:
         st = msg.header.stamp
         t_ns = st.sec * rt.NS_PER_S + st.nanosec
-        sp = self.spindle
-        theta = sp.theta_at(t_ns)
-        if theta is None:
-            # no angle, no reference: hold the last command (lockstep still gets its answer)
-            self.no_phase += 1
-            self._publish(st, self.core.yd, self.core.u)
+        safe = self.safe
+        if safe is None:                             # not configured: no output of ours
             return
+        now = time.monotonic() if self._wall else t_ns * 1e-9
+        self._last_t_ns, self._last_wall = t_ns, time.monotonic()
         core = self.core
-        u = core.step(msg.position[0], theta, sp.omega)
+        if not self.active:                          # inactive: ramp to the safe voltage, hold it
+            u = safe.limiter.ramp(safe.safe_voltage, safe.limiter.du)
+            self._publish(st, core.yd, u)
+            return
+        theta = self.spindle.theta_at(t_ns) if len(msg.position) else None
+        if theta is None:
+            # no angle, no reference: the guard rejects it (held output), the watchdog counts time
+            self.no_phase += 1
+            theta = float("nan")
+        y = msg.position[0] if len(msg.position) else float("nan")
+        u = safe.step(y, theta, self.spindle.omega, t_ns, now)
         self._publish(st, core.yd, u)
         self.samples += 1
+        if core.learned != self._learned_seen:       # a boundary learned: save it (worker thread)
+            self._learned_seen = core.learned
+            if self.saver is not None:
+                self.saver.submit(core.ilc.u if core.ilc is not None else [], core.eta_hat, core.learned
+                                  + self.loaded_iterations)
         if self.samples % self.state_div == 0:
             self._publish_state(st)
+
+    def tick(self, now: float) -> float | None:
+        """Wall time base: drive the watchdog when samples stop, and publish its ramp."""
+        safe = self.safe
+        if not self._wall or safe is None or not self.active or self.samples == 0:
+            return None
+        if now - self._last_wall > safe.watchdog.timeout_s:
+            u = safe.tick(now)
+            if safe.faulted:
+                # stamped with the sample time the simulator is expected to be at
+                t_ns = self._last_t_ns + int((now - self._last_wall) * 1e9) // self.ts_ns * self.ts_ns
+                st = JointState().header.stamp
+                rt.set_stamp(st, t_ns)
+                self._publish(st, self.core.yd, u)
+                self._last_t_ns, self._last_wall = t_ns, now
+        return safe.watchdog.timeout_s
 
     def _publish(self, st, yd: float, u: float) -> None:
         cmd = self._cmd
@@ -110,50 +242,102 @@ class ControllerNode(Node):
         """The supervisor announced iteration n: arm learning at the next spindle index."""
         values = dict(zip(msg.name, msg.position))
         n = int(values.get("iteration", -1))
-        if n <= self.last_boundary:
+        if n <= self.last_boundary or self.core is None:
             return
         self.last_boundary = n
         if values.get("learn", 1.0) > 0.5:
             self.core.arm()
 
-    # -- slow path --------------------------------------------------------------------
+    # -- slow path ---------------------------------------------------------------------------
+    def _apply_live(self, p: dict) -> None:
+        if self.core is not None:
+            self.core.apply_gains(p)
+            self.safe.set_output_range(p["u_min"], p["u_max"])
+            self.safe.limiter.set_slew_rate(p["safety.slew_rate"])
+            self.safe.safe_voltage = p["safety.safe_voltage"]
+
     def _srv_reset(self, request, response):
+        if self.core is None:
+            response.success, response.message = False, "not configured"
+            return response
         self.core.reset_learning()
+        self.loaded_iterations = 0
         response.success = True
         response.message = "learned signal and eta_hat reset"
         self.get_logger().info(response.message)
         return response
 
     def _srv_set_learning(self, request, response):
+        if self.core is None:
+            response.success, response.message = False, "not configured"
+            return response
+        if self.safe.faulted and request.data:
+            response.success, response.message = False, "faulted: reset the fault first (~/reset_fault)"
+            return response
         self.core.set_learning(bool(request.data))
         response.success = True
         response.message = "learning " + ("resumed" if request.data else "frozen")
         self.get_logger().info(response.message)
         return response
 
+    def _srv_reset_fault(self, request, response):
+        if self.safe is None:
+            response.success, response.message = False, "not configured"
+            return response
+        reason = self.safe.watchdog.reason
+        response.success = self.safe.reset_fault()
+        response.message = f"fault reset ({reason})" if response.success else "no fault latched"
+        self.get_logger().warning(response.message)
+        self.publish_diagnostics()
+        return response
+
     def status(self) -> DiagnosticStatus:
-        c = self.core
-        values = {"law": c.law_name, "samples": self.samples, "learning": c.learning,
-                  "learned_iterations": c.learned, "boundaries": c.boundaries,
+        name = self.get_fully_qualified_name()
+        if self.safe is None:
+            return DiagnosticStatus(level=DiagnosticStatus.ERROR if self.config_error else DiagnosticStatus.WARN,
+                                    name=name, hardware_id="fts_control",
+                                    message=self.config_error or "not configured")
+        c, s = self.core, self.safe.status()
+        values = {"law": c.law_name, "active": self.active, "samples": self.samples, "learning": c.learning,
+                  "learned_iterations": c.learned + self.loaded_iterations, "boundaries": c.boundaries,
                   "eta_hat": f"{c.eta_hat:.6g}", "samples_without_phase": self.no_phase,
-                  "u_last_V": f"{c.u:.5f}"}
-        level = DiagnosticStatus.WARN if self.no_phase else DiagnosticStatus.OK
-        return DiagnosticStatus(level=level, name=self.get_fully_qualified_name(),
-                                message="running" if self.samples else "waiting for encoder samples",
-                                hardware_id="fts_control",
+                  "u_V": f"{s['u']:.5f}", "rejected_inputs": s["rejected"], "held": s["held"],
+                  "limited": s["limited"], "faults": s["faults"], "state": s["state"],
+                  "fault_reason": s["fault_reason"] or "", "persistence": self.persistence_note}
+        values.update({f"rejected.{k}": v for k, v in s["rejected_by"].items() if v})
+        if self.saver is not None:
+            values["saves"] = self.saver.stats.saved
+            if self.saver.last_error is not None:
+                values["save_error"] = str(self.saver.last_error)
+        if self.safe.faulted:
+            level, msg = DiagnosticStatus.ERROR, f"FAULT (latched): {s['fault_reason']}"
+        elif s["rejected"] or self.no_phase or (self.saver is not None and self.saver.last_error is not None):
+            level, msg = DiagnosticStatus.WARN, f"{s['rejected']} bad inputs rejected"
+        else:
+            level, msg = DiagnosticStatus.OK, "active" if self.active else "inactive (safe voltage)"
+        return DiagnosticStatus(level=level, name=name, message=msg, hardware_id="fts_control",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
     def publish_diagnostics(self) -> None:
         self.pub_diag.publish(DiagnosticArray(status=[self.status()]))
 
 
+def autostart(node: ControllerNode) -> bool:
+    """configure + activate, as a lifecycle manager with autostart would; False if refused."""
+    if not node.get_parameter("autostart").value:
+        return True
+    if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        return False
+    return node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+
+
 def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
     try:
-        try:
-            node = ControllerNode()
-        except (P.ParameterError, ValueError) as exc:
-            print(f"controller: {exc}", file=sys.stderr)
+        node = ControllerNode()
+        if not autostart(node):
+            print(f"controller: {node.config_error or 'activation refused'}", file=sys.stderr)
             return 2
         ex = SingleThreadedExecutor()
         ex.add_node(node)
@@ -161,11 +345,14 @@ def main(argv: list[str] | None = None) -> int:
         loop.add(node.sub_spindle, node.on_spindle)
         loop.add(node.sub_enc, node.on_encoder)
         loop.add(node.sub_boundary, node.on_boundary)
+        loop.tick = node.tick
         loop.run_until(lambda: False)
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
+        if node is not None:
+            node._close_saver()              # the last learned state reaches the disk
         if rclpy.ok():
             rclpy.try_shutdown()
 

@@ -209,6 +209,9 @@ SPECS: tuple[Spec, ...] = (
        1.0, 1e7, node="controller", live=True),
     _s("safety.watchdog_timeout", 2e-4, "fault when no valid sample for this long, or the stamps jump by more, s "
        "(2 sample periods; raise it on a non-real-time host)", 1e-5, 10.0, node="controller"),
+    _s("safety.time_base", "stamp", "watchdog clock: stamp (sample time: lockstep, bag replay) or wall "
+       "(monotonic clock: free-running, a real rig; also detects samples that stop)",
+       choices=("stamp", "wall"), node="controller"),
     _s("safety.spindle_stop_omega", 1.0, "spindle counts as stopped below this speed, rad/s", 0.0, 1000.0,
        node="controller"),
     _s("safety.spindle_stop_time", 0.1, "fault when the spindle is stopped for longer than this, s", 0.0, 60.0,

@@ -1,6 +1,6 @@
 """Report of a recorded run: per-iteration metrics and the paper's figures from a rosbag2 folder.
 
-    python -m fts_control.report BAG_DIR [--out DIR] [--namespace NS] [--json] [--window S] [--no-figures]
+    python -m fts_control.report BAG_DIR [--out DIR] [--namespace NS] [--json] [--window S] [--peak M] [--no-figures]
 
 Reads a sqlite3 or mcap rosbag2 folder (docs/interfaces.md topics) with rosbags and the
 ROS 2 Jazzy typestore; no ROS install needed.  The samples are the encoder messages
@@ -219,15 +219,18 @@ def load_bag(path: str | Path, namespace: str | None = None) -> BagData:
                 continue
             (problems if key in REQUIRED else notes).append(f"{what}: {CONSEQUENCE[key]}")
         if both:
-            problems.append(f"{' and '.join(missing.get(k, f'topic {topic_name(ns, k)} is unusable') for k in split_keys)}"
-                            f": {CONSEQUENCE['spindle+iteration_boundary']}")
+            what = " and ".join(missing.get(k, f"topic {topic_name(ns, k)} is unusable") for k in split_keys)
+            problems.append(f"{what}: {CONSEQUENCE['spindle+iteration_boundary']}")
         for name, conns in sorted(by_topic.items()):
             notes.append(f"topic {name} ({', '.join(c.msgtype for c in conns)}) is not in the contract: ignored")
         if not wanted:
             raise BagError(f"{path}: no usable topic of the cell's contract in namespace "
                            f"{('/' + ns) if ns else '/'}" + (f" ({'; '.join(problems)})" if problems else ""))
         typestore = get_typestore(Stores.ROS2_JAZZY)
-        topics = _read_joint_states(reader, typestore, wanted, ns, problems, notes)
+        try:
+            topics = _read_joint_states(reader, typestore, wanted, ns, problems, notes)
+        except Exception as exc:  # noqa: BLE001 - a damaged storage file
+            raise BagError(f"cannot read the messages of {path}: {exc}") from None
         custom = getattr(getattr(reader.storage, "metadata", None), "custom", None) or {}
     finally:
         reader.close()
@@ -325,6 +328,13 @@ def _accumulate(e: np.ndarray, yd: np.ndarray, iteration: int, peak: float | Non
     return acc.result(iteration, peak)
 
 
+def _wrap(theta: np.ndarray) -> np.ndarray:
+    """Angles into [0, 2 pi); within 1e-9 rev of the index counts as past it (fts_control.spindle_phase.wrap)."""
+    r = np.floor(theta / TWO_PI + 1e-9)
+    theta = theta - r * TWO_PI
+    return np.where(theta > 0.0, theta, 0.0)
+
+
 def _col(topic: Topic | None, name: str) -> np.ndarray | None:
     if topic is None or len(topic.t) == 0:
         return None
@@ -332,8 +342,11 @@ def _col(topic: Topic | None, name: str) -> np.ndarray | None:
     return v if np.isfinite(v).any() else None
 
 
-def analyse(data: BagData) -> Report:
-    """Join the samples, split them into iterations and compute each iteration's metrics."""
+def analyse(data: BagData, peak: float | None = None) -> Report:
+    """Join the samples, split them into iterations and compute each iteration's metrics.
+
+    The % metrics divide by ``peak`` (m) if given, else by the reference peak the
+    recorder stored in the bag, else by max |y_d| of each iteration."""
     problems, notes = list(data.problems), list(data.notes)
     ns = data.namespace
     enc, cmd = data.topics.get("encoder"), data.topics.get("command")
@@ -364,27 +377,40 @@ def analyse(data: BagData) -> Report:
         ts = float(np.median(np.diff(t))) * 1e-9
     else:
         ts = DEFAULT_TS
-    peak = float(data.custom[PEAK_KEY]) if PEAK_KEY in data.custom else None
-    peak_source = "recorded reference peak" if peak is not None else "max |y_d| of each iteration"
+    if peak is not None:
+        peak_source = f"reference peak {peak * 1e6:g} um (--peak)"
+    elif PEAK_KEY in data.custom:
+        peak = float(data.custom[PEAK_KEY])
+        peak_source = "recorded reference peak"
+    else:
+        peak_source = "max |y_d| of each iteration"
 
     # theta per sample, extrapolated from the last spindle message
     sp = data.topics.get("spindle")
     theta = omega = None
+    theta_next = 0.0
     if sp is not None and n and _col(sp, "theta") is not None and _col(sp, "omega") is not None:
         j = np.clip(np.searchsorted(sp.t, t, side="right") - 1, 0, len(sp.t) - 1)
         omega = sp.cols["omega"][j]
-        theta = np.mod(sp.cols["theta"][j] + omega * ((t - sp.t[j]) * 1e-9), TWO_PI)
+        dt = (t - sp.t[j]) * 1e-9
+        theta = np.where(dt == 0.0, sp.cols["theta"][j], _wrap(sp.cols["theta"][j] + omega * dt))
+        # the sample after the last one: does the spindle pass its index there?
+        theta_next = float(_wrap(np.array([theta[-1] + omega[-1] * ts]))[0])
     wraps = np.nonzero(theta[1:] < theta[:-1] - math.pi)[0] + 1 if theta is not None else None
 
     # does the first sample start an iteration (the spindle just wrapped, or sim time 0)?
     starts_at_wrap = bool(theta[0] < omega[0] * ts) if theta is not None else bool(n and t[0] == 0)
     first_number = 1 if starts_at_wrap else 0
     cuts: list[tuple[int, int]] = []           # (first sample of the next iteration, iteration that ended)
+    start_cut = False                          # a boundary stamped at the first sample
     bnd = data.topics.get("iteration_boundary")
     if bnd is not None and len(bnd.t):
         split = "iteration_boundary"
         idx = np.searchsorted(t, bnd.t, side="left")
         cuts = [(int(i), int(k)) for i, k in zip(idx, bnd.cols["iteration"]) if math.isfinite(k)]
+        # a boundary at or before the first sample (e.g. latched): the first sample starts the
+        # iteration only if the boundary is stamped with it
+        start_cut = bool(n) and bool(np.any(np.abs(bnd.t - t[0]) * 1e-9 < 0.5 * ts))
         for (_, a), (_, b) in zip(cuts, cuts[1:]):
             if b != a + 1:
                 problems.append(f"iteration_boundary numbers jump from {a} to {b}")
@@ -413,9 +439,9 @@ def analyse(data: BagData) -> Report:
                 continue
             if ended is None:           # after the last cut
                 ended = cuts[-1][1] + 1 if cuts else first_number
-            start_ok = a > 0 or any(i <= 0 for i, _ in cuts) or starts_at_wrap
-            end_ok = b < n or any(i >= n for i, _ in cuts) or (   # the next sample wraps (1e-6 step slack)
-                theta is not None and theta[-1] + omega[-1] * ts * (1.0 + 1e-6) >= TWO_PI)
+            start_ok = a > 0 or start_cut or starts_at_wrap
+            end_ok = b < n or any(i >= n for i, _ in cuts) or (
+                theta is not None and theta_next < theta[-1] - math.pi)
             reasons = []
             if not start_ok:
                 reasons.append("the recording starts inside it")
@@ -655,6 +681,8 @@ def build_figures(rep: Report, window: float = 0.05) -> tuple[dict[str, Any], li
         ax.plot(st.t * 1e-9, eta, lw=0.9, label="eta_hat")
         if not np.isfinite(eta).any():
             ax.text(0.5, 0.5, "eta_hat not defined for this law", transform=ax.transAxes, ha="center")
+            if st.t[-1] > st.t[0]:
+                ax.set_xlim(st.t[0] * 1e-9, st.t[-1] * 1e-9)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("eta_hat (m/s²)")
         ax.legend(loc="lower right", fontsize=8)
@@ -694,14 +722,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--namespace", help="the cell's namespace (default: detected from the topics)")
     ap.add_argument("--json", action="store_true", help="one JSON object per iteration, then the summary")
     ap.add_argument("--window", type=float, default=0.05, help="tracking figure window, s (default 0.05)")
+    ap.add_argument("--peak", type=float, help="reference peak, m, for the %% metrics (default: the one "
+                    "recorded in the bag's custom_data, else max |y_d| of each iteration)")
     ap.add_argument("--no-figures", action="store_true")
     a = ap.parse_args(argv)
+    if a.peak is not None and not (math.isfinite(a.peak) and a.peak > 0):
+        ap.error("--peak must be a positive length in m")
     try:
         data = load_bag(a.bag, a.namespace)
     except BagError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    rep = analyse(data)
+    rep = analyse(data, a.peak)
     for msg in rep.problems:
         print(f"problem: {msg}", file=sys.stderr)
     for msg in rep.notes:

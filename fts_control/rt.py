@@ -68,26 +68,48 @@ def _descriptor(spec: P.Spec) -> ParameterDescriptor:
     return d
 
 
-def declare_parameters(node: Node, roles: Iterable[str]) -> dict[str, Any]:
+def declare_parameters(node: Node, roles: Iterable[str], errors: list[str] | None = None) -> dict[str, Any]:
     """Declare every parameter of these roles from the one table (fts_control.params).
 
-    Returns the validated values; raises ParameterError naming the parameter and its
-    allowed range if an override (``--params-file``, ``-p``) is out of range or mistyped.
+    Returns the validated values.  An override (``--params-file``, ``-p``) that is out of
+    range or mistyped raises ParameterError naming the parameter and its allowed range;
+    with an ``errors`` list, the faults are collected there instead (the parameter keeps its
+    default), so that a managed node can refuse to configure and still exist.
     """
     roles = set(roles) | {"all"}
     values: dict[str, Any] = {}
+    faults: list[str] = []
     for spec in P.SPECS:
         if spec.node not in roles:
             continue
         try:
             param = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
         except Exception as exc:  # InvalidParameterValueException / InvalidParameterTypeException
-            raise P.ParameterError(f"parameter '{spec.name}': {exc}; allowed {spec.range_text()} "
-                                   f"({spec.description})") from None
+            faults.append(f"parameter '{spec.name}': {exc}; allowed {spec.range_text()} ({spec.description})")
+            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec), ignore_override=True)
         value = param.value
-        if spec.kind is list:
-            value = list(value)
-        values[spec.name] = value
+        values[spec.name] = list(value) if spec.kind is list else value
+    if faults:
+        if errors is None:
+            raise P.ParameterError("; ".join(faults))
+        errors.extend(faults)
+    try:
+        return P.validate(values, source=f"node {node.get_fully_qualified_name()}")
+    except P.ParameterError as exc:
+        if errors is None:
+            raise
+        errors.append(str(exc))
+        return values
+
+
+def current_values(node: Node, roles: Iterable[str]) -> dict[str, Any]:
+    """The node's declared parameter values now (after any ros2 param set), validated."""
+    roles = set(roles) | {"all"}
+    values = {}
+    for spec in P.SPECS:
+        if spec.node in roles:
+            v = node.get_parameter(spec.name).value
+            values[spec.name] = list(v) if spec.kind is list else v
     return P.validate(values, source=f"node {node.get_fully_qualified_name()}")
 
 

@@ -2,7 +2,6 @@
 import json
 import math
 import re
-import shutil
 import subprocess
 import sys
 
@@ -70,17 +69,16 @@ def _bag_samples(bag):
             [float(cmd[t][0]) for t in ks])
 
 
-def _synthetic(path, n, omit=(), **kw):
-    """A recorder fed with a synthetic 40 Hz run of n samples (boundary at each revolution)."""
+def _synthetic(path, n, omit=(), start=0, boundary=None, **kw):
+    """A recorder fed with a synthetic 40 Hz run of samples start..start+n-1 (a boundary at each
+    revolution, written by ``boundary(rec, n, t_ns)`` if given)."""
     rec = BagRecorder(path, omit=omit, **kw)
     w = 4.0 * math.pi
-    rev = 0
-    for k in range(n):
+    for k in range(start, start + n):
         t = k * 1e-4
         th = (w * t) % (2 * math.pi)
         if k and k % SPR == 0:
-            rev += 1
-            rec.boundary(rev, rev, k * TS_NS)
+            (boundary or (lambda r, i, t_ns: r.boundary(i, i, t_ns)))(rec, k // SPR, k * TS_NS)
         yd = 2e-5 * math.sin(20 * th)
         rec.sample(k, k * TS_NS, yd + 1e-9, yd, th, w, yd, 0.1, 3.0, 0.0, 0.0, yd, 0.0)
     return rec
@@ -122,10 +120,18 @@ def test_bag_has_exactly_the_contract_topics(recorded):
         assert topics["/encoder"][1] == topics["/command"][1] == n
         assert topics["/spindle"][1] == topics["/controller_state"][1] == topics["/clock"][1] == n // 10
         assert topics["/iteration_boundary"][1] == topics["/metrics"][1] == ITERATIONS
+        seen = set()
         for c, _, raw in r.messages(connections=[c for c in r.connections if c.msgtype.startswith("sensor")]):
-            m = TS.deserialize_cdr(raw, c.msgtype)
-            assert tuple(m.name) == NAMES[c.topic[1:]]
-            break
+            if c.topic not in seen:
+                seen.add(c.topic)
+                m = TS.deserialize_cdr(raw, c.msgtype)
+                assert tuple(m.name) == NAMES[c.topic[1:]]
+                assert len(m.position) == len(m.name)
+                if c.topic == "/spindle":
+                    assert len(m.velocity) == 1
+                if c.topic == "/command":
+                    assert len(m.effort) == 1
+        assert len(seen) == len(NAMES)
 
 
 # -- report on a full recording -----------------------------------------------
@@ -220,8 +226,10 @@ def test_recording_without_metadata_is_read_from_its_storage_file(tmp_path):
 
 
 @pytest.mark.parametrize("omit, rc_expected, message, split", [
-    (("spindle",), 0, "topic /spindle is missing: no theta: iterations are split at the iteration_boundary", "iteration_boundary"),
-    (("iteration_boundary",), 0, "topic /iteration_boundary is missing: iterations are split at the spindle", "spindle"),
+    (("spindle",), 0, "topic /spindle is missing: no theta: iterations are split at the iteration_boundary",
+     "iteration_boundary"),
+    (("iteration_boundary",), 0, "topic /iteration_boundary is missing: iterations are split at the spindle",
+     "spindle"),
     (("spindle", "iteration_boundary"), 1, "cannot split the samples into iterations", "none"),
 ])
 def test_missing_split_topics(params, recorded, tmp_path, omit, rc_expected, message, split):
@@ -272,6 +280,34 @@ def test_unknown_message_types(tmp_path):
     assert "topic /spindle has message type my_msgs/msg/Weird, expected sensor_msgs/msg/JointState" in err
     assert [(r["iteration"], r["samples"]) for r in rows] == [(1, SPR), (2, 100)]   # split by the boundary
     assert rows[1]["status"] == "partial" and (tmp_path / "fig" / "eta_hat.png").exists()
+
+
+def test_supervisor_style_boundaries_and_a_late_start(tmp_path):
+    """The supervisor node announces iteration 0 at start and adds a 'learn' joint; a recording that
+    starts late gets the latched boundary stamped before its first sample."""
+    t = TS.types
+
+    def announce(rec, n, t_ns):
+        msg = t["sensor_msgs/msg/JointState"](
+            header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=t_ns // 10**9,
+                                                                                   nanosec=t_ns % 10**9),
+                                            frame_id=""),
+            name=["iteration", "revolution", "learn"], position=np.array([n, n, 1.0]),
+            velocity=np.zeros(0), effort=np.zeros(0))
+        rec.writer.write(rec.conn["iteration_boundary"], t_ns,
+                         TS.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+
+    for name, start, first in (("early", 0, "complete"), ("late", 1234, "partial")):
+        bag = tmp_path / name
+        rec = _synthetic(bag, 2 * SPR + 300 - start, start=start, boundary=announce)
+        announce(rec, 0, 0)
+        rec.close()
+        rc, rows, summ, err = _main([str(bag), "--json", "--no-figures"])
+        assert rc == 0, err
+        assert [(r["iteration"], r["status"]) for r in rows] == [(1, first), (2, "complete"), (3, "partial")]
+        assert rows[0]["samples"] == SPR - start and rows[2]["samples"] == 300
+        if start:
+            assert "iteration 1 is partial (3766 samples: the recording starts inside it)" in err
 
 
 def test_not_a_bag(tmp_path):
