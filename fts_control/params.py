@@ -189,6 +189,9 @@ SPECS: tuple[Spec, ...] = (
        node="simulator"),
     _s("clock_divider", 10, "publish /clock every this many samples (1 kHz at 10)", 1, 10000, node="simulator"),
     _s("max_samples", 0, "stop after this many samples (0: run until stopped)", 0, 2**62, node="simulator"),
+    _s("resend_timeout", 0.5, "lockstep: re-publish the pending sample when its command has not come back "
+       "within this many seconds (a restarted controller picks the run up), s (0 = never)", 0.0, 60.0,
+       node="simulator"),
     _s("expect_subscribers", 2, "lockstep start waits for this many encoder subscribers "
        "(controller + supervisor)", 0, 100, node="simulator"),
     _s("start_timeout", 60.0, "seconds to wait for the peers before giving up", 0.1, 3600.0, node="simulator"),

@@ -255,6 +255,19 @@ def _fast_reader(typestore: Any, key: str, msg: Any) -> tuple[Any, list[int | No
     return tpl, slots
 
 
+def _lenient(typestore: Any, raw: bytes | memoryview) -> Any:
+    """A JointState from CDR followed by extra bytes (rosbags' own check refuses those), or None."""
+    raw = bytes(raw)
+    if len(raw) < 4 or raw[:2] not in (b"\x00\x00", b"\x00\x01"):
+        return None
+    msgdef = typestore.get_msgdef(JOINT_STATE)
+    func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+    try:
+        return func(raw[4:], 0, msgdef.cls, typestore)[0]
+    except Exception:  # noqa: BLE001 - really corrupt
+        return None
+
+
 def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: str,
                        problems: list[str], notes: list[str]) -> dict[str, Topic]:
     """Stamps and columns of the JointState topics; messages of the recorder's fixed layout are
@@ -265,6 +278,7 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
     index_cache: dict[tuple[str, tuple[str, ...]], list[tuple[str, int | None]]] = {}
     fast: dict[int, Any] = {}
     bad: dict[str, int] = {}
+    padded: dict[str, int] = {}
     nan = math.nan
     deserialize = typestore.deserialize_cdr
     for conn, _, raw in reader.messages(connections=conns):
@@ -279,8 +293,11 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
         try:
             msg = deserialize(raw, JOINT_STATE)
         except Exception:  # noqa: BLE001 - a corrupt message: count it, go on
-            bad[key] = bad.get(key, 0) + 1
-            continue
+            msg = _lenient(typestore, raw)
+            if msg is None:
+                bad[key] = bad.get(key, 0) + 1
+                continue
+            padded[key] = padded.get(key, 0) + 1
         if conn.id not in fast:
             fast[conn.id] = _fast_reader(typestore, key, msg)
         names = tuple(msg.name)
@@ -300,6 +317,8 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
         values[key].append(row_)
     for key, n in bad.items():
         problems.append(f"topic {topic_name(ns, key)}: {n} message(s) could not be deserialized as {JOINT_STATE}")
+    for key, n in padded.items():
+        notes.append(f"topic {topic_name(ns, key)}: {n} message(s) with extra bytes after the CDR payload: read anyway")
     out = {}
     for key in stamps:
         t = np.asarray(stamps[key], dtype=np.int64)

@@ -66,6 +66,7 @@ class SupervisorNode(Node):
         self.finished = False
         self.done = False             # the node's own work is over (on_done = stop)
         self.missed_samples = 0
+        self.duplicates = 0
         self.no_phase = 0
         self._theta_prev = math.nan
         self._k_prev = -1
@@ -90,6 +91,9 @@ class SupervisorNode(Node):
             self.no_phase += 1
             return
         k = t_ns // self.ts_ns
+        if k <= self._k_prev:
+            self.duplicates += 1             # a re-published or out-of-order sample: counted once
+            return
         if self._k_prev >= 0 and k != self._k_prev + 1:
             self.missed_samples += max(k - self._k_prev - 1, 0)
         self._k_prev = k
@@ -160,7 +164,7 @@ class SupervisorNode(Node):
 
     def status(self) -> DiagnosticStatus:
         values: dict[str, Any] = {"iteration": self.iteration, "learning": self.learn,
-                                  "missed_samples": self.missed_samples, "samples_without_phase": self.no_phase}
+                                  "missed_samples": self.missed_samples, "duplicate_samples": self.duplicates, "samples_without_phase": self.no_phase}
         if self.results:
             m, mt = self.results[-1]
             values.update(last_iteration=m.iteration, e_max_nm=f"{m.e_max_nm:.3f}", e_rms_nm=f"{m.e_rms_nm:.3f}",

@@ -67,6 +67,8 @@ class SimulatorNode(Node):
         self._got_command_for = -1
         self._t0 = 0.0
         self._wall_start = 0.0
+        self._sent_at = 0.0
+        self.resent = 0            # lockstep re-publications of an unanswered sample
 
     # -- per sample ---------------------------------------------------------------
     def publish_sample(self) -> None:
@@ -89,6 +91,7 @@ class SimulatorNode(Node):
         e.position[0] = plant.measure()
         e.position[1] = plant.x[plant.out_index]
         self.pub_enc.publish(e)
+        self._sent_at = time.monotonic()
 
     def on_command(self, msg: JointState) -> None:
         k = rt.stamp_ns(msg.header.stamp) // self.ts_ns
@@ -117,9 +120,28 @@ class SimulatorNode(Node):
                 self.u_last = msg.effort[0]
 
     def tick(self, now: float) -> float | None:
-        """Free-running pacing: publish every sample whose wall time has come; seconds to the next."""
-        if self.lockstep or not self.started or self.stopped:
+        """Free-running pacing: publish every sample whose wall time has come; seconds to the next.
+
+        In lockstep: re-publish the pending sample (and the spindle phase at it) when its
+        command is overdue, so a controller restarted after a crash picks the run up.
+        """
+        if not self.started or self.stopped:
             return None
+        if self.lockstep:
+            rs = self.p["resend_timeout"]
+            if not rs:
+                return None
+            if now - self._sent_at >= rs:
+                sp = self.plant.spindle
+                m = self._spd
+                rt.set_stamp(m.header.stamp, self.k * self.ts_ns)
+                m.position[0] = sp.theta
+                m.velocity[0] = sp.omega
+                self.pub_spindle.publish(m)
+                self.pub_enc.publish(self._enc)       # the same sample, the same reading
+                self.resent += 1
+                self._sent_at = now
+            return max(self._sent_at + rs - now, 0.0)
         ts = self.p["sample_time"]
         while now >= self._t0 + (self.plant.k + 1) * ts:
             if self._got_command_for != self.k:
@@ -155,7 +177,7 @@ class SimulatorNode(Node):
         values = {"mode": self.p["mode"], "scenario": self.p["scenario"], "samples": self.plant.k,
                   "sim_time_s": f"{self.plant.t:.4f}", "rate_samples_per_s": f"{self.rate():.0f}",
                   "late_commands": self.late_commands, "missing_commands": self.missing_commands,
-                  "stale_commands": self.stale_commands}
+                  "stale_commands": self.stale_commands, "resent_samples": self.resent}
         return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}", message=msg,
                                 hardware_id="fts_sim", values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 

@@ -134,24 +134,27 @@ def test_simulator_in_lockstep_never_advances_without_a_command(env):
         probe.node.create_subscription(JointState, "encoder", lambda m: enc.append(m), rt.QOS_SAMPLES)
         probe.node.create_subscription(JointState, "spindle", lambda m: None, rt.QOS_STATE)
         pub_c = probe.node.create_publisher(JointState, "command", rt.QOS_SAMPLES)
+        def ks():
+            return [rt.stamp_ns(m.header.stamp) // TS_NS for m in enc]
         assert probe.spin_until(lambda: len(enc) >= 1, 20)
-        probe.spin_until(lambda: False, 1.0)
-        assert len(enc) == 1                                    # waits for command 0
+        probe.spin_until(lambda: False, 1.2)
+        assert set(ks()) == {0} and len(enc) >= 2               # waits for command 0, re-publishing sample 0
+        assert enc[0].position[0] == enc[-1].position[0]        # the same reading
+        enc.clear()
 
         def cmd(k, u=0.5):
             m = JointState(name=["fts_piezo"], position=[0.0], effort=[u])
             rt.set_stamp(m.header.stamp, k * TS_NS)
             return m
         pub_c.publish(cmd(7))                                   # wrong sample: ignored
-        probe.spin_until(lambda: False, 0.5)
-        assert len(enc) == 1
+        probe.spin_until(lambda: False, 0.3)
+        assert set(ks()) <= {0}
         for k in range(50):
             pub_c.publish(cmd(k))
-            assert probe.spin_until(lambda: len(enc) >= k + 2, 5.0)
+            assert probe.spin_until(lambda: k + 1 in ks(), 5.0)
             pub_c.publish(cmd(k))                               # a duplicate: no extra sample
-        probe.spin_until(lambda: False, 0.5)
-        assert len(enc) == 51
-        assert [rt.stamp_ns(m.header.stamp) // TS_NS for m in enc] == list(range(51))
+        probe.spin_until(lambda: False, 0.3)
+        assert sorted(set(ks())) == list(range(51))             # advanced exactly once per command
         assert enc[-1].position[1] > 0.0                        # the voltage moved the tool
         r = probe.call(Trigger, "/simulator/stop", Trigger.Request())
         assert r.success

@@ -310,6 +310,28 @@ def test_supervisor_style_boundaries_and_a_late_start(tmp_path):
             assert "iteration 1 is partial (3766 samples: the recording starts inside it)" in err
 
 
+def test_padded_and_corrupt_messages(tmp_path):
+    """Extra bytes after the CDR payload (as rclpy's serialize_message leaves) are read; garbage is counted."""
+    bag = tmp_path / "padded"
+    rec = _synthetic(bag, 0, omit=("encoder",))
+    enc = rec.writer.add_connection("/encoder", "sensor_msgs/msg/JointState", typestore=rec.typestore)
+    tpl = _joint_state_template(TS, NAMES["encoder"], ("position",))
+    for k in range(SPR + 10):
+        th = (4.0 * math.pi * k * 1e-4) % (2 * math.pi)
+        if k == SPR:
+            rec.boundary(1, 1, k * TS_NS)
+        rec.sample(k, k * TS_NS, 0.0, 0.0, th, 4.0 * math.pi, 1e-6, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0)
+        raw = tpl.pack(0, k * TS_NS, 1e-6 + 1e-9 * (k % 7), 1e-6) + b"\xd3\x7f\x00\x00\xb0\x1a\xbf\x22"
+        rec.writer.write(enc, k * TS_NS, raw if k != 3 else b"\x00\x01\x00\x00garbage")
+    rec.close()
+    rc, rows, summ, err = _main([str(bag), "--json", "--no-figures"])
+    assert "topic /encoder: 5009 message(s) with extra bytes after the CDR payload: read anyway" in err
+    assert "topic /encoder: 1 message(s) could not be deserialized as sensor_msgs/msg/JointState" in err
+    assert rc == 1
+    assert rows[0]["samples"] == SPR - 1 and rows[0]["e_max_nm"] == pytest.approx(6.0)
+    assert "1 sample(s) missing" in rows[0]["reason"]
+
+
 def test_not_a_bag(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
