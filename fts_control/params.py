@@ -264,8 +264,8 @@ SPECS: tuple[Spec, ...] = (
     _s("sensor.noise_rms", 1e-9, "encoder white noise, m rms", 0.0, 1e-6, node="simulator"),
     _s("dac.bits", 16, "DAC resolution, bits (§5.1: NI PCI-6259)", 0, 32, node="simulator"),
     _s("dac.range", 10.0, "DAC range +-V; also the saturation", 0.1, 100.0, node="simulator"),
-    _s("spindle.rpm", 120.0, "spindle speed, rpm (one revolution = one ILC iteration, 0.5 s)", 0.0, 10000.0,
-       node="simulator"),
+    _s("spindle.rpm", 120.0, "spindle speed, rpm (one revolution = one ILC iteration, 0.5 s); live: a CNC "
+       "speed change (0 stops the spindle)", 0.0, 10000.0, node="simulator", live=True),
     _s("spindle.ripple", 0.0, "relative speed ripple amplitude (0.05 = +-5 %)", 0.0, 0.5, node="simulator"),
     _s("spindle.ripple_hz", 0.7, "speed ripple frequency, Hz", 0.0, 100.0, node="simulator"),
 )

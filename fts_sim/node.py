@@ -52,6 +52,7 @@ class SimulatorNode(Node):
         self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, rt.QOS_SAMPLES)
         self.create_service(Trigger, "~/stop", self._srv_stop)
         self.create_timer(1.0, self.publish_diagnostics)
+        rt.live_parameter_guard(self, self.p, self._apply_live)
 
         # messages are built once and mutated per sample (a JointState costs ~5 us to build)
         self._enc = JointState(name=["fts_z", "fts_z_true"], position=[0.0, 0.0])
@@ -185,6 +186,11 @@ class SimulatorNode(Node):
         arr = DiagnosticArray(status=[self.status()])
         rt.set_stamp(arr.header.stamp, max(self.k, 0) * self.ts_ns)
         self.pub_diag.publish(arr)
+
+    def _apply_live(self, p: dict) -> None:
+        if p["spindle.rpm"] != self.p["spindle.rpm"]:
+            self.plant.spindle.set_rpm(p["spindle.rpm"], self.plant.t)   # angle stays continuous
+            self.get_logger().info(f"spindle speed {p['spindle.rpm']} rpm from t = {self.plant.t:.4f} s")
 
     def _srv_stop(self, request, response):
         self.stopped = True
