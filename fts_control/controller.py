@@ -58,6 +58,9 @@ class Controller:
         self._armed = 0
         self.boundaries = 0         # index wraps seen
         self.learned = 0            # boundaries that learned
+        self._pending_path: reference.ToolPath | None = None
+        self._bank: dict[str, tuple[list[float], int]] = {}   # learned signal per tool path
+        self.path_switches = 0
         self.reset_state()
 
     def reset_state(self) -> None:
@@ -121,15 +124,35 @@ class Controller:
         self.boundaries += 1
         ilc = self.ilc
         if ilc is None:
+            if self._pending_path is not None:
+                self._switch_path(self._pending_path)
             return False
         allowed = self.learning and (not self.require_arming or self._armed > 0)
         if self.require_arming and self._armed > 0:
             self._armed -= 1
-        if allowed and ilc.update():
+        learned = allowed and ilc.update()
+        if learned:
             self.learned += 1
-            return True
-        ilc.clear_trace()
-        return False
+        else:
+            ilc.clear_trace()
+        if self._pending_path is not None:
+            self._switch_path(self._pending_path)
+        return learned
+
+    def request_path(self, path: reference.ToolPath) -> None:
+        """Switch to ``path`` at the next spindle index (learning of the finishing iteration goes to the old one)."""
+        self._pending_path = path
+
+    def _switch_path(self, path: reference.ToolPath) -> None:
+        """The learned signal is kept per tool path: switching back resumes where it was."""
+        self._pending_path = None
+        ilc = self.ilc
+        if ilc is not None:
+            self._bank[self.path.fingerprint] = (list(ilc.u), ilc.iterations)
+            u, it = self._bank.get(path.fingerprint, ([0.0] * ilc.n, 0))
+            ilc.load(u, it)
+        self.path = path
+        self.path_switches += 1
 
     def step(self, y: float, theta: float, omega: float) -> float:
         """Voltage for sample k from the encoder y (m), spindle angle theta (rad) and speed omega (rad/s)."""

@@ -45,10 +45,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from . import params as P
-from . import persistence, rt
+from . import persistence, reference, rt
 from .controller import Controller
 from .safety import SafeController
 
@@ -70,6 +71,8 @@ class ControllerNode(LifecycleNode):
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_STATE)
         self.sub_boundary = self.create_subscription(JointState, "iteration_boundary", self.on_boundary,
                                                      rt.QOS_LATCHED)
+        self.sub_active_path = self.create_subscription(String, "active_tool_path", self.on_active_path,
+                                                        rt.QOS_LATCHED)
         self.spindle = rt.SpindleInput(self.sub_spindle, self.context, self.p.get("max_extrapolation", 0.01))
         self.create_service(Trigger, "~/reset_learning", self._srv_reset)
         self.create_service(SetBool, "~/set_learning", self._srv_set_learning)
@@ -247,6 +250,18 @@ class ControllerNode(LifecycleNode):
         self.last_boundary = n
         if values.get("learn", 1.0) > 0.5:
             self.core.arm()
+
+    def on_active_path(self, msg: String) -> None:
+        """The supervisor switches a tool path in: it takes effect at our next spindle index."""
+        if self.core is None:
+            return
+        try:
+            path, _ = reference.from_spec(msg.data, self.p)
+        except ValueError as exc:
+            self.get_logger().error(f"tool path refused: {exc}")
+            return
+        self.core.request_path(path)
+        self.get_logger().info(f"tool path {path.fingerprint[:60]} switches in at the next index")
 
     # -- slow path ---------------------------------------------------------------------------
     def _apply_live(self, p: dict) -> None:

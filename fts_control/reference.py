@@ -90,3 +90,36 @@ def build(p: Mapping[str, Any]) -> ToolPath:
         raise ValueError(f"tool path peak {path.peak:.3e} m exceeds the FTS stroke "
                          f"reference.stroke = {p['reference.stroke']:.3e} m")
     return path
+
+
+def from_spec(text: str, base: Mapping[str, Any]) -> tuple[ToolPath, dict[str, Any]]:
+    """A tool path handed over as YAML text (the ``tool_path`` topic of the cell).
+
+    The text is a map of ``reference.*`` parameters, with or without the prefix, e.g.
+    ``{kind: table, table_file: toolpaths/freeform.csv}``; keys it does not name keep
+    their values from ``base``.  Returns the built path and the map of the keys given
+    (``from_revolution``, if present, is passed through).  Raises ValueError (or
+    ParameterError, a ValueError) naming the bad key.
+    """
+    import yaml
+
+    from . import params as P
+    try:
+        spec = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"tool path: malformed YAML: {exc}") from None
+    if not isinstance(spec, Mapping):
+        raise ValueError("tool path: expected a YAML map of reference.* parameters")
+    given: dict[str, Any] = {}
+    for key, value in spec.items():
+        key = str(key)
+        if key == "from_revolution":
+            given[key] = int(value)
+            continue
+        name = key if key.startswith("reference.") else f"reference.{key}"
+        if not name.startswith("reference.") or name not in P.SPEC_BY_NAME:
+            raise ValueError(f"tool path: unknown key '{key}' (expected reference.* parameters)")
+        given[name] = P.SPEC_BY_NAME[name].check(value)
+    merged = {**base, **{k: v for k, v in given.items() if k.startswith("reference.")}}
+    P.check_consistency(merged)
+    return build(merged), given

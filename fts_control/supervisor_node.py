@@ -25,10 +25,12 @@ import sys
 from typing import Any
 
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from . import params as P
@@ -53,6 +55,12 @@ class SupervisorNode(Node):
         self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES)
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_STATE)
         self.spindle = rt.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
+        # tool paths handed over by the CNC, switched in at an index for controller and supervisor alike
+        self.sub_tool_path = self.create_subscription(String, "tool_path", self.on_tool_path, rt.QOS_LATCHED)
+        self.pub_active_path = self.create_publisher(String, "active_tool_path", rt.QOS_LATCHED)
+        self._requested_path: tuple[str, Any] | None = None
+        self._scheduled_path: tuple[int, Any] | None = None
+        self.path_error = ""
         self.cli_stop = self.create_client(Trigger, f"{simulator_name}/stop")
         self.cli_learning = self.create_client(SetBool, f"{controller_name}/set_learning")
         self.create_timer(1.0, self.publish_diagnostics)
@@ -108,6 +116,18 @@ class SupervisorNode(Node):
         if len(pos) > 1:
             self.acc_true.add(pos[1] - yd, yd)
 
+    def on_tool_path(self, msg: String) -> None:
+        """A new tool path (YAML map of reference.* parameters): validated now, switched at the next index + 1."""
+        try:
+            path, given = reference.from_spec(msg.data, self.p)
+        except ValueError as exc:
+            self.path_error = str(exc)
+            self.get_logger().error(f"tool path refused: {exc}")
+            return
+        self.path_error = ""
+        self._requested_path = ({k: v for k, v in given.items() if k.startswith("reference.")}, path)
+        self.get_logger().info(f"tool path accepted ({path.fingerprint[:60]}), switching in at the next-but-one index")
+
     # -- per iteration ----------------------------------------------------------------
     def announce(self, iteration: int, revolution: int, t_ns: int) -> None:
         b = self._boundary
@@ -127,6 +147,17 @@ class SupervisorNode(Node):
         self.results.append((m, mt))
         self.revolution += 1
         self.iteration += 1
+        sched = self._scheduled_path
+        if sched is not None and self.revolution >= sched[0]:
+            self.path = sched[1]                  # the controller switches at this same index
+            self._scheduled_path = None
+        if self._requested_path is not None:
+            # announced one revolution ahead, so the controller has it before that index
+            given, path = self._requested_path
+            self._requested_path = None
+            self._scheduled_path = (self.revolution + 1, path)
+            text = yaml.safe_dump({**given, "from_revolution": self.revolution + 1}, default_flow_style=False)
+            self.pub_active_path.publish(String(data=text))
         last = self.p["iterations"] and n >= self.p["iterations"]
         converged = self._converged()
         if (last or converged) and self.p["on_done"] == "freeze" and self.learn:
@@ -164,7 +195,8 @@ class SupervisorNode(Node):
 
     def status(self) -> DiagnosticStatus:
         values: dict[str, Any] = {"iteration": self.iteration, "learning": self.learn,
-                                  "missed_samples": self.missed_samples, "duplicate_samples": self.duplicates, "samples_without_phase": self.no_phase}
+                                  "missed_samples": self.missed_samples, "duplicate_samples": self.duplicates, "samples_without_phase": self.no_phase,
+                                  "tool_path": self.path.fingerprint[:80], "tool_path_error": self.path_error}
         if self.results:
             m, mt = self.results[-1]
             values.update(last_iteration=m.iteration, e_max_nm=f"{m.e_max_nm:.3f}", e_rms_nm=f"{m.e_rms_nm:.3f}",

@@ -81,3 +81,36 @@ def test_two_namespaced_cells_in_one_domain_do_not_cross():
     for r, m in zip(rb, ref_b):
         assert float(r[-1]) == pytest.approx(m.e_rms_nm, abs=0.006)
     assert not math.isclose(float(ra[1][-1]), float(rb[1][-1]))
+
+
+def test_tool_path_switched_at_a_boundary_and_back():
+    """A CNC hands a new tool path over mid-run; controller and supervisor switch at the same index."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from fts_control import rt
+    env = isolated_env()
+    probe = Probe(env)
+    got = {}
+    probe.node.create_subscription(JointState, "/axis_t/metrics",
+                                   lambda m: got.setdefault(int(m.position[0]), dict(zip(m.name, m.position))),
+                                   rt.QOS_METRICS)
+    pub = probe.node.create_publisher(String, "/axis_t/tool_path", rt.QOS_LATCHED)
+    cell = start("fts_control.cell", ["--iterations", "10", "--namespace", "axis_t"], env)
+    try:
+        assert probe.spin_until(lambda: 3 in got, 60), cell.stdout
+        pub.publish(String(data="kind: harmonics\nharmonic_orders: [10.0, 30.0]\n"
+                                "harmonic_amplitudes: [1.0e-5, 5.0e-6]\nharmonic_phases: [0.0, 0.0]"))
+        assert probe.spin_until(lambda: 6 in got, 60)
+        pub.publish(String(data="kind: sine"))
+        assert probe.spin_until(lambda: 10 in got, 60)
+        out, _ = cell.communicate(timeout=30)
+    finally:
+        stop(cell)
+        probe.close()
+    rms = [got[i]["e_rms_true_nm"] for i in range(1, 11)]
+    # requested during iteration 4, announced at its end, switched in at the start of iteration 6
+    assert rms[5] > 3 * rms[4], rms             # the new path starts from no learning...
+    assert rms[5] < 1000, rms                   # ...but the supervisor measures against the same path
+    assert rms[7] < 0.7 * rms[5], rms           # and it learns
+    # back to the sine (requested in 7, switched in at 9): it resumes from what was learned for it
+    assert rms[8] < 0.5 * rms[0], rms
