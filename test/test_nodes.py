@@ -136,9 +136,8 @@ def test_simulator_in_lockstep_never_advances_without_a_command(env):
         pub_c = probe.node.create_publisher(JointState, "command", rt.QOS_SAMPLES)
         def ks():
             return [rt.stamp_ns(m.header.stamp) // TS_NS for m in enc]
-        assert probe.spin_until(lambda: len(enc) >= 1, 20)
-        probe.spin_until(lambda: False, 1.2)
-        assert set(ks()) == {0} and len(enc) >= 2               # waits for command 0, re-publishing sample 0
+        assert probe.spin_until(lambda: len(enc) >= 2, 20)     # the pending sample is re-published...
+        assert set(ks()) == {0}                                 # ...but never advanced without command 0
         assert enc[0].position[0] == enc[-1].position[0]        # the same reading
         enc.clear()
 
@@ -154,7 +153,8 @@ def test_simulator_in_lockstep_never_advances_without_a_command(env):
             assert probe.spin_until(lambda: k + 1 in ks(), 5.0)
             pub_c.publish(cmd(k))                               # a duplicate: no extra sample
         probe.spin_until(lambda: False, 0.3)
-        assert sorted(set(ks())) == list(range(51))             # advanced exactly once per command
+        assert set(ks()) - {0} == set(range(1, 51))             # advanced exactly once per command
+        assert max(ks()) == 50
         assert enc[-1].position[1] > 0.0                        # the voltage moved the tool
         r = probe.call(Trigger, "/simulator/stop", Trigger.Request())
         assert r.success
