@@ -124,6 +124,14 @@ def run_separate(args: list[str], namespace: str, env: dict | None = None) -> in
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point: a SIGINT at any moment ends the run with exit code 0."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 0
+
+
+def _main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     extra: list[str] = []
     if "--ros-args" in argv:                 # ros2 run ... --ros-args ...: passed on to every node

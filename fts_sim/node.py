@@ -200,6 +200,14 @@ class SimulatorNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point (ros2 run): a SIGINT at any moment ends the node with exit code 0."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 0
+
+
+def _main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv if argv is not None else sys.argv)
     try:
         try:

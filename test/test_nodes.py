@@ -158,7 +158,7 @@ def test_simulator_in_lockstep_never_advances_without_a_command(env):
         assert enc[-1].position[1] > 0.0                        # the voltage moved the tool
         r = probe.call(Trigger, "/simulator/stop", Trigger.Request())
         assert r.success
+        assert proc.wait(timeout=15) == 0                       # a stopped simulator ends by itself
     finally:
         probe.close()
-        codes = stop(proc)
-    assert codes[0] == 0
+        stop(proc)
