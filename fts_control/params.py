@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -322,6 +323,18 @@ def check_consistency(p: Mapping[str, Any]) -> None:
                              "same length")
 
 
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _numbers(value: Any) -> Any:
+    """YAML 1.1 reads 4.0e5 (no exponent sign) as a string; ROS 2's parameter parser reads a double."""
+    if isinstance(value, str) and _NUMBER.match(value.strip()):
+        return float(value)
+    if isinstance(value, list):
+        return [_numbers(v) for v in value]
+    return value
+
+
 def read_yaml(path: str | os.PathLike) -> dict[str, Any]:
     """Flat dotted parameters from a ROS 2 parameter file (or a plain nested map)."""
     path = Path(path)
@@ -346,7 +359,7 @@ def read_yaml(path: str | os.PathLike) -> dict[str, Any]:
             merged.update(flatten(body["ros__parameters"]))
     else:
         merged = flatten(tree)
-    return merged
+    return {k: _numbers(v) for k, v in merged.items()}
 
 
 def config_dir() -> Path:

@@ -74,3 +74,11 @@ def test_experiment_cli_json_and_error_exit(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "fts_control.experiment", "--set", "ilc.kd=-1"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "ilc.kd" in bad.stderr and "allowed" in bad.stderr
+
+
+def test_yaml_numbers_without_exponent_sign_are_numbers(tmp_path):
+    """YAML 1.1 keeps 4.0e5 a string; ROS 2 reads a double: so do we."""
+    f = tmp_path / "g.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    ilc:\n      kp: 4.0e5\n    multi_freq:\n      amplitudes: [1e-1, 2.0e-1, 3e-1]\n")
+    p = P.load("nominal", files=[str(f)])
+    assert p["ilc.kp"] == 4.0e5 and p["multi_freq.amplitudes"] == [0.1, 0.2, 0.3]

@@ -10,7 +10,7 @@
     ilc:
       # The paper gives no K_P, K_D, lambda0.  These converge at first (like its Fig. 12) and
       # diverge slowly after ~100 iterations: see README "Paper setting vs tuned default".
-      kp: 4.0e5
+      kp: 4.0e+5
       kd: 100.0
       ki: 0.0             # eq. (26) is PD-type: no integral learning term
       q_cutoff_hz: 0.0    # Q = identity (eq. 24)
