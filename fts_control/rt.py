@@ -26,8 +26,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from . import params as P
 
 # --- QoS, one per kind of traffic (see README "Topics and services") -------------
-#: per-sample data: reliable (lockstep must not lose a sample), deep enough to ride out a stall
-QOS_SAMPLES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+#: per-sample data: reliable (lockstep must not lose a sample); 1 s deep at 10 kHz, so a slow reader
+#: (supervisor, a recorder on a busy machine) rides out a stall without losing samples
+QOS_SAMPLES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 #: spindle phase, controller state: reliable, shallow
 QOS_STATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
