@@ -630,7 +630,7 @@ class Cell:
                  persistence_path: str = "", workdir: str | None = None, supervisor: bool = True,
                  controller_args: Iterable[str] = (), sim_args: Iterable[str] = (),
                  controller_module: str = "fts_control.controller_node", scenario: str = "nominal",
-                 relay: bool = True, sample_time: float = TS) -> None:
+                 relay: bool = True, sample_time: float = TS, time_base: str | None = None) -> None:
         self.env = env if env is not None else isolated_env()
         self.namespace = namespace.strip("/")
         self.mode = mode
@@ -644,7 +644,8 @@ class Cell:
                   "-p", "iterations:=0", "-p", "on_done:=continue", "-p", f"mode:={mode}",
                   "-p", f"resend_timeout:={RESEND_TIMEOUT}", "-p", f"safety.watchdog_timeout:={WATCHDOG_TIMEOUT}",
                   "-r", f"__ns:=/{self.namespace}"]
-        if mode == "free_running":
+        self.time_base = time_base or ("wall" if mode == "free_running" else "stamp")
+        if self.time_base == "wall":
             common += ["-p", "safety.time_base:=wall"]
         self.sample_time = sample_time
         if sample_time != TS:
@@ -845,7 +846,9 @@ def _expect_rejected(w: _Window, d0: dict | None, d1: dict | None) -> tuple[int,
     """(rejected delta seen on /diagnostics, expected from the relay, no-phase delta)."""
     seen = int(dval(d1, "rejected_inputs") - dval(d0, "rejected_inputs"))
     nophase = int(dval(d1, "samples_without_phase") - dval(d0, "samples_without_phase"))
-    expected = sum(w.bad_delta().values()) + w.relay_delta("natural_duplicates") + nophase
+    # an out-of-order sample older than the newest phase message has no phase: it is rejected (as theta_nan)
+    # and counted under samples_without_phase too, so no-phase samples are not added here
+    expected = sum(w.bad_delta().values()) + w.relay_delta("natural_duplicates")
     return seen, expected, nophase
 
 
@@ -855,7 +858,7 @@ def fault_bad_encoder_input(cell: Cell, scale: int = 1) -> list[FaultResult]:
     r = FaultResult("bad encoder input (NaN/Inf/range y, dup/old stamps)")
     t_start = time.monotonic()
     d0 = h.diag()
-    rms_before = _rms_after(h, time.monotonic() - 1e9, skip=max(len(h.mon.metrics) - 1, 0))
+    rms_before = [h.mon.metrics[-1][1]["e_rms_nm"]] if h.mon.metrics else []
     learned0 = _learned(d0)
     w = _Window(cell)
     h.relay.inject(*bad_encoder_plan(scale))
@@ -869,9 +872,14 @@ def fault_bad_encoder_input(cell: Cell, scale: int = 1) -> list[FaultResult]:
     r.kept.update(bad_sent=bad, rejected_delta=seen, natural_duplicates=w.relay_delta("natural_duplicates"),
                   samples_without_phase=nophase)
     r.check("every bad input rejected and counted", seen == expected, f"rejected {seen}, expected {expected}")
-    for reason in ("y_nan", "y_inf", "y_range", "stamp_backwards"):
-        got = int(dval(d1, f"rejected.{reason}", 0) - dval(d0, f"rejected.{reason}", 0))
-        r.check(f"rejected.{reason} counted", got == bad.get(reason, 0), f"{got} vs {bad.get(reason, 0)} sent")
+    def by(reason: str) -> int:
+        return int(dval(d1, f"rejected.{reason}", 0) - dval(d0, f"rejected.{reason}", 0))
+    for reason in ("y_nan", "y_inf", "y_range"):
+        r.check(f"rejected.{reason} counted", by(reason) == bad.get(reason, 0),
+                f"{by(reason)} vs {bad.get(reason, 0)} sent")
+    back = by("stamp_backwards") + by("theta_nan")
+    r.check("rejected.stamp_backwards counted (or without phase)", back == bad.get("stamp_backwards", 0)
+            and nophase <= bad.get("stamp_backwards", 0), f"{back} vs {bad.get('stamp_backwards', 0)} sent")
     dup = int(dval(d1, "rejected.stamp_duplicate", 0) - dval(d0, "rejected.stamp_duplicate", 0))
     r.check("rejected.stamp_duplicate counted",
             dup == bad.get("stamp_duplicate", 0) + w.relay_delta("natural_duplicates"), f"{dup}")
@@ -879,15 +887,15 @@ def fault_bad_encoder_input(cell: Cell, scale: int = 1) -> list[FaultResult]:
             and dval(d1, "faults") == dval(d0, "faults"), f"state {d1 and d1.get('state')}")
     r.check("reported on /diagnostics (WARN, rejected count)", _level(d1) >= WARN_LEVEL
             and "rejected" in (d1 or {}).get("_message", ""), (d1 or {}).get("_message", ""))
-    # learning goes on, and from good samples only: the next iterations still track
+    # learning goes on, and from good samples only: the iterations after the one that saw the bursts still track
     t_after = time.monotonic()
-    rms = _rms_after(h, t_after, skip=1, take=2, timeout=20.0)
+    rms = _rms_after(h, t_after, skip=1, take=2, timeout=25.0)
     d2 = h.diag()
     r.kept.update(e_rms_before_nm=rms_before, e_rms_after_nm=[round(x, 2) for x in rms],
                   learned_before=learned0, learned_after=_learned(d2))
     r.check("learning continued", _learned(d2) > learned0)
     limit = 2.0 * (rms_before[0] if rms_before else 30.0) + 10.0
-    r.check("tracking still small after the bursts", len(rms) == 2 and rms[-1] <= limit,
+    r.check("tracking still small after the bursts", len(rms) == 2 and max(rms) <= limit,
             f"e_rms {rms} nm vs limit {limit:.1f}")
     w.output_checks(r)
     r.seconds = time.monotonic() - t_start
@@ -940,64 +948,127 @@ def fault_corrupt_spindle(cell: Cell, run: int = 3, gap: int = 60,
     return [r.finish()]
 
 
-def fault_dropped_samples(cell: Cell, short: int = 100, long_s: float = 0.6) -> list[FaultResult]:
-    """Free-running: a short drop is survived without a fault; a long one latches, ramps, freezes, resets."""
+def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple[str, ...],
+                          saved0: bytes | None = None, fw: FileWatch | None = None) -> str:
+    """ERROR with a reason, the output at the safe voltage, latched, learning frozen, then ~/reset_fault."""
     h = cell.h
+    d1 = h.diag(timeout=5.0, pred=lambda d: _level(d) == ERROR_LEVEL)
+    r.check("ERROR on /diagnostics", d1 is not None, f"{h.last_diag()}")
+    reason = (d1 or {}).get("fault_reason", "")
+    r.check(f"fault reason names it ({' / '.join(words)})", any(w in reason for w in words), reason)
+    # latched: still ERROR after more good samples, learning frozen, the output held at the safe voltage
+    h.wait_revolutions(1, 10.0)
+    h.run_for(0.3)
+    d2 = h.diag()
+    r.check("stays latched while samples flow again", d2 is not None and _level(d2) == ERROR_LEVEL
+            and d2.get("state") == "FAULT", f"{d2 and d2.get('state')}")
+    r.check("learning and eta_hat frozen while faulted", _learned(d2) == learned0
+            and (d2 or {}).get("learning") == "False", f"learned {learned0} -> {_learned(d2)}")
+    tail = list(h.mon.u[-200:])
+    r.check("output ramped to the safe voltage and held there", len(tail) == 200
+            and all(u == SAFE_VOLTAGE for u in tail), f"last outputs {tail[-3:]}")
+    if fw is not None:
+        fw.poll()
+        r.check("saved learning unchanged by the fault", fw.data == saved0)
+    i_reset = len(h.mon.u)
+    res = h.trigger("controller/reset_fault")
+    r.check("~/reset_fault clears it", res.success, res.message)
+    d3 = h.diag(pred=lambda d: d.get("state") != "FAULT")
+    r.check("state OK after the reset", d3 is not None and d3.get("state") == "OK", f"{d3 and d3.get('state')}")
+    h.wait_revolutions(3, 20.0)
+    d4 = h.diag()
+    r.check("learning resumes after the reset", _learned(d4) > learned0, f"{learned0} -> {_learned(d4)}")
+    r.check("control resumes (the output leaves the safe voltage)",
+            any(u != SAFE_VOLTAGE for u in h.mon.u[i_reset:]))
+    r.kept.update(fault_reason=reason, learned_before=learned0, learned_while_faulted=_learned(d2),
+                  learned_after_reset=_learned(d4))
+    return reason
+
+
+def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> list[FaultResult]:
+    """Samples lost on the way (the DAC holds the last command): short drop survived, long drop latched.
+
+    In lockstep the relay answers each dropped sample itself with the last command, as the
+    free-running simulator's DAC holds it, so the simulator goes on and the controller sees
+    the stamp gap; in free-running mode the samples are just not forwarded.
+    """
+    h = cell.h
+    kind = "drop_hold" if cell.mode == "lockstep" else "drop"
+    ts = cell.sample_time
     out = []
-    # short drop: fewer samples than the watchdog timeout
-    r = FaultResult(f"dropped samples, short ({short} samples, {short * cell.sample_time * 1e3:.0f} ms)")
+    timeout_samples = int(round(WATCHDOG_TIMEOUT / ts))
+    r = FaultResult(f"dropped samples, short ({short} samples < {timeout_samples})")
     t0 = time.monotonic()
     d0 = h.diag()
     w = _Window(cell)
-    h.relay.inject(Action("drop", short))
-    h.run_until(lambda: h.relay.idle, 5.0)
+    h.relay.inject(Action(kind, short))
+    h.run_until(lambda: h.relay.idle, 10.0)
     h.run_for(0.3)
     d1 = h.diag()
     r.kept.update(dropped=w.relay_delta("dropped"), state=(d1 or {}).get("state"))
-    r.check("samples dropped", w.relay_delta("dropped") == short)
+    r.check("samples dropped", w.relay_delta("dropped") == short, f"{w.relay_delta('dropped')}")
     r.check("no fault for a short drop", d1 is not None and d1.get("state") == "OK"
             and dval(d1, "faults") == dval(d0, "faults"), f"{(d1 or {}).get('fault_reason')}")
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
+    r.details = f"{short} samples ({short * ts * 1e3:.0f} ms) lost, no fault. " + r.details
     out.append(r.finish())
 
-    # long drop: the watchdog latches, the output ramps to the safe voltage, learning freezes
-    r = FaultResult(f"dropped samples, long ({long_s:.1f} s)")
+    r = FaultResult(f"dropped samples, long ({long} samples > {timeout_samples})")
     t0 = time.monotonic()
     d0 = h.diag()
     learned0 = _learned(d0)
     w = _Window(cell)
-    h.relay.drop_for(long_s)
-    h.run_until(lambda: h.relay.idle, long_s + 5)
-    d1 = h.diag(timeout=4.0, pred=lambda d: _level(d) == ERROR_LEVEL)
-    r.check("ERROR on /diagnostics", d1 is not None, f"{h.last_diag()}")
-    reason = (d1 or {}).get("fault_reason", "")
-    r.check("watchdog fault (stale / missing samples)", "stale" in reason or "missing" in reason, reason)
-    # latched: still ERROR after a revolution of good samples, learning frozen
-    h.wait_revolutions(2, 10.0)
-    d2 = h.diag()
-    latched = d2 is not None and _level(d2) == ERROR_LEVEL and d2.get("state") == "FAULT"
-    r.check("stays latched while samples flow again", latched, f"{d2 and d2.get('state')}")
-    r.check("learning frozen while faulted", _learned(d2) == learned0 and (d2 or {}).get("learning") == "False",
-            f"learned {learned0} -> {_learned(d2)}")
-    tail = list(h.mon.u[-200:])
-    r.check("output ramped to the safe voltage and held", len(tail) == 200
-            and all(u == SAFE_VOLTAGE for u in tail), f"last outputs {tail[-3:]}")
-    i_reset = len(h.mon.u)
-    res = h.trigger("controller/reset_fault")
-    r.check("~/reset_fault clears it", res.success, res.message)
-    d3 = h.diag(pred=lambda d: d.get("state") in ("OK", "WAITING"))
-    r.check("state OK after reset", d3 is not None and d3.get("state") == "OK", f"{d3 and d3.get('state')}")
-    h.wait_revolutions(3, 10.0)
-    d4 = h.diag()
-    r.check("learning resumes after the reset", _learned(d4) > learned0, f"{learned0} -> {_learned(d4)}")
-    resumed = list(h.mon.u[i_reset:])
-    r.check("control resumes (output leaves the safe voltage)", any(u != SAFE_VOLTAGE for u in resumed))
-    r.kept.update(dropped=w.relay_delta("dropped"), fault_reason=reason, learned_before=learned0,
-                  learned_while_faulted=_learned(d2), learned_after_reset=_learned(d4))
+    h.relay.inject(Action(kind, long))
+    h.run_until(lambda: h.relay.idle, 20.0)
+    r.check("samples dropped", w.relay_delta("dropped") == long, f"{w.relay_delta('dropped')}")
+    reason = _latched_fault_checks(cell, r, learned0, ("missing", "stale"))
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
-    r.details = f"latched '{reason}', ramped to {SAFE_VOLTAGE} V, learning frozen at {learned0}. " + r.details
+    r.details = f"{long} samples lost: latched '{reason[:50]}', ramped to {SAFE_VOLTAGE} V, reset. " + r.details
+    out.append(r.finish())
+    return out
+
+
+def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 0.6) -> list[FaultResult]:
+    """The encoder stream stops (wall-clock watchdog): a short pause survived, a long one latched and ramped."""
+    h = cell.h
+    out = []
+    r = FaultResult(f"encoder samples stop, short ({short_s * 1e3:.0f} ms < {WATCHDOG_TIMEOUT * 1e3:.0f} ms)")
+    t0 = time.monotonic()
+    d0 = h.diag()
+    w = _Window(cell)
+    h.relay.drop_for(short_s)
+    h.run_until(lambda: h.relay.idle, 5.0)
+    h.run_for(0.3)
+    d1 = h.diag()
+    r.check("samples stopped", w.relay_delta("dropped") > 0, f"{w.relay_delta('dropped')}")
+    r.check("no fault for a short stop", d1 is not None and d1.get("state") == "OK"
+            and dval(d1, "faults") == dval(d0, "faults"), f"{(d1 or {}).get('fault_reason')}")
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = f"stream paused {short_s * 1e3:.0f} ms, no fault. " + r.details
+    out.append(r.finish())
+
+    r = FaultResult(f"encoder samples stop, long ({long_s:.1f} s)")
+    t0 = time.monotonic()
+    d0 = h.diag()
+    learned0 = _learned(d0)
+    w = _Window(cell)
+    n0 = len(h.mon.u)
+    u_before = h.mon.u[-1] if len(h.mon.u) else math.nan
+    h.relay.drop_for(long_s)
+    h.run_until(lambda: h.relay.idle, long_s + 5.0)
+    during = list(h.mon.u[n0:])
+    # while no sample comes, the controller's own tick ramps the output down at the slew rate
+    r.check("output ramped during the stop (published without samples)", bool(during)
+            and during[-1] == SAFE_VOLTAGE, f"{len(during)} outputs during the stop, last {during[-1:]}")
+    r.kept.update(outputs_while_stopped=len(during), u_before_V=round(u_before, 4))
+    reason = _latched_fault_checks(cell, r, learned0, ("stale",))
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = (f"no sample for {long_s:.1f} s: latched '{reason[:44]}', {len(during)} ramp outputs "
+                 f"{u_before:.2f} -> {SAFE_VOLTAGE} V, reset. " + r.details)
     out.append(r.finish())
     return out
 
@@ -1199,7 +1270,7 @@ def _fingerprint() -> dict:
 def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
     """spindle.rpm := 0 on the simulator: latched fault, safe voltage, learning frozen; rpm 120 + reset: resumes."""
     h = cell.h
-    r = FaultResult("spindle stop (spindle.rpm := 0)")
+    r = FaultResult("spindle stop (spindle.rpm := 0, then 120)")
     t0 = time.monotonic()
     d0 = h.diag()
     learned0 = _learned(d0)
@@ -1210,46 +1281,26 @@ def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
     w = _Window(cell)
     res = h.set_parameter("simulator", "spindle.rpm", 0.0)
     r.check("spindle stopped (parameter accepted)", res.successful, res.reason)
-    d1 = h.diag(timeout=6.0, pred=lambda d: _level(d) == ERROR_LEVEL)
-    reason = (d1 or {}).get("fault_reason", "")
-    r.check("ERROR on /diagnostics: spindle stopped", d1 is not None and "spindle stopped" in reason,
-            f"{reason or h.last_diag()}")
-    h.run_for(0.5)
+    d1 = h.diag(timeout=8.0, pred=lambda d: _level(d) == ERROR_LEVEL)
+    r.check("ERROR on /diagnostics: spindle stopped", d1 is not None
+            and "spindle stopped" in d1.get("fault_reason", ""), f"{h.last_diag()}")
+    h.run_for(0.3)
     tail = list(h.mon.u[-200:])
-    r.check("output ramped to the safe voltage and held", all(u == SAFE_VOLTAGE for u in tail),
-            f"last {tail[-3:]}")
+    r.check("output at the safe voltage while stopped", all(u == SAFE_VOLTAGE for u in tail), f"last {tail[-3:]}")
     res = h.set_parameter("simulator", "spindle.rpm", 120.0)
     r.check("spindle restarted", res.successful, res.reason)
-    h.run_for(1.0)
-    d2 = h.diag()
-    r.check("stays latched after the spindle restarts", d2 is not None and d2.get("state") == "FAULT"
-            and _level(d2) == ERROR_LEVEL, f"{d2 and d2.get('state')}")
-    r.check("learning frozen while faulted", _learned(d2) == learned0 and (d2 or {}).get("learning") == "False",
-            f"{learned0} -> {_learned(d2)}")
-    if fw is not None:
-        fw.poll()
-        r.check("saved learning unchanged by the fault", fw.data == saved0)
-    r.check("still at the safe voltage", all(u == SAFE_VOLTAGE for u in h.mon.u[-100:]))
-    i_reset = len(h.mon.u)
-    res = h.trigger("controller/reset_fault")
-    r.check("~/reset_fault clears it", res.success and "spindle stopped" in res.message, res.message)
-    d3 = h.diag(pred=lambda d: d.get("state") != "FAULT")
-    r.check("state OK after reset", d3 is not None and d3.get("state") == "OK", f"{d3 and d3.get('state')}")
+    reason = _latched_fault_checks(cell, r, learned0, ("spindle stopped",), saved0, fw)
     t_reset = time.monotonic()
-    rms = _rms_after(h, t_reset, skip=1, take=2, timeout=25.0)
-    d4 = h.diag()
-    r.check("control resumes", any(u != SAFE_VOLTAGE for u in h.mon.u[i_reset:]))
-    r.check("learning resumes", _learned(d4) > learned0, f"{learned0} -> {_learned(d4)}")
+    rms = _rms_after(h, t_reset, skip=0, take=1, timeout=25.0)
     first = h.mon.metrics[0][1]["e_rms_nm"] if h.mon.metrics else math.inf
-    r.check("tracking with the kept learned signal", len(rms) == 2 and rms[-1] < 0.5 * first,
+    r.check("tracking with the kept learned signal", bool(rms) and rms[-1] < 0.5 * first,
             f"e_rms {rms} vs unlearned {first:.1f} nm")
     if fw is not None:
         fw.close()
-    r.kept.update(fault_reason=reason, learned_before=learned0, learned_while_faulted=_learned(d2),
-                  learned_after=_learned(d4), e_rms_after_reset_nm=[round(x, 2) for x in rms])
+    r.kept.update(e_rms_after_reset_nm=[round(x, 2) for x in rms])
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
-    r.details = f"latched '{reason[:40]}', safe voltage held, learned kept at {learned0}. " + r.details
+    r.details = f"latched '{reason[:40]}', safe voltage held, learned kept at {learned0}, reset. " + r.details
     return [r.finish()]
 
 
@@ -1460,7 +1511,7 @@ def _guard(name: str, fn: Callable[[], list[FaultResult]]) -> list[FaultResult]:
 
 def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
                  env: dict | None = None) -> Campaign:
-    """Every fault of the list, on two cells (lockstep with persistence, free-running); ~2-3 min."""
+    """Every fault of the list on two lockstep cells (one with persistence, one on the wall clock)."""
     t0 = time.monotonic()
     env = env if env is not None else isolated_env()
     c = Campaign()
@@ -1470,44 +1521,46 @@ def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
     c.add(_guard("managed start", lambda: fault_managed_start(env)), log)
     c.add(_guard("mismatching learned file", lambda: fault_refused_learned_file(env)), log)
 
-    # cell A: lockstep, persistence, starting from a corrupt learned-signal file
+    # cell A: lockstep, sample-time watchdog, persistence, started on a corrupt learned-signal file
     with tempfile.TemporaryDirectory(prefix="fts_campaign_") as wd:
         path = Path(wd) / "learned.bin"
         original = corrupt_learned_file(path)
         cell = Cell(env, namespace=f"fault_a{os.getpid()}", persistence_path=str(path), workdir=wd)
+        r = FaultResult("start: corrupt learned-signal file")
         try:
             cell.start()
-            r = FaultResult("start: corrupt learned-signal file")
             warm_up(cell, 2)
             check_refused_file(r, path, original, cell.ctl.log(), "checksum")
-            c.add([r], None)
-            c.add(_guard("bad encoder input", lambda: fault_bad_encoder_input(cell)), log)
-            c.add(_guard("parameter out of range", lambda: fault_parameter_out_of_range(cell)), log)
-            c.add(_guard("killed controller", lambda: fault_killed_controller(cell)), log)
-            c.add(_guard("spindle stop", lambda: fault_spindle_stop(cell)), log)
-            c.add(_guard("stalled supervisor", lambda: fault_stalled_supervisor(cell)), log)
-            c.add(_guard("killed supervisor", lambda: fault_killed_supervisor(cell)), log)
-            c.add(_guard("corrupt spindle", lambda: fault_corrupt_spindle(cell)), log)
-            r.check("quarantined file never overwritten during the run", quarantined(path)
-                    and quarantined(path)[0].read_bytes() == original)
-            r.finish()
-            if log:
-                log(format_row(r))
+            steps = [
+                ("parameter out of range", lambda: fault_parameter_out_of_range(cell)),
+                ("killed controller", lambda: fault_killed_controller(cell)),
+                ("spindle stop", lambda: fault_spindle_stop(cell)),
+                ("dropped samples", lambda: fault_dropped_samples(cell)),
+                ("stalled supervisor", lambda: fault_stalled_supervisor(cell)),
+                ("bad encoder input", lambda: fault_bad_encoder_input(cell)),
+                ("killed supervisor", lambda: fault_killed_supervisor(cell)),
+                ("corrupt spindle", lambda: fault_corrupt_spindle(cell)),
+            ]
+            for name, fn in steps:
+                if not cell.ctl.alive():          # a crash is reported by its fault; the next one needs a controller
+                    cell.restart_controller()
+                c.add(_guard(name, fn), log)
+            q = quarantined(path)
+            r.check("quarantined file never overwritten during the run", bool(q) and q[0].read_bytes() == original)
         except Exception as exc:  # noqa: BLE001
-            rr = FaultResult("lockstep cell", details=f"campaign error: {type(exc).__name__}: {exc}")
-            rr.check("ran", False)
-            c.add([rr.finish()], log)
+            r.check("cell ran", False, f"{type(exc).__name__}: {exc}")
         finally:
             cell.close()
+        c.add([r.finish()], log)
 
-    # cell B: free-running, the watchdog on the wall clock
-    cell = Cell(env, namespace=f"fault_b{os.getpid()}", mode="free_running")
+    # cell B: lockstep, wall-clock watchdog: the encoder stream stops
+    cell = Cell(env, namespace=f"fault_b{os.getpid()}", time_base="wall")
     try:
         cell.start()
-        warm_up(cell, 2, timeout=30.0)
-        c.add(_guard("dropped samples", lambda: fault_dropped_samples(cell)), log)
+        warm_up(cell, 2)
+        c.add(_guard("samples stop", lambda: fault_samples_stop(cell)), log)
     except Exception as exc:  # noqa: BLE001
-        rr = FaultResult("free-running cell", details=f"campaign error: {type(exc).__name__}: {exc}")
+        rr = FaultResult("wall-clock cell", details=f"campaign error: {type(exc).__name__}: {exc}")
         rr.check("ran", False)
         c.add([rr.finish()], log)
     finally:

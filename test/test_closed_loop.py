@@ -82,3 +82,12 @@ def test_yaml_numbers_without_exponent_sign_are_numbers(tmp_path):
     f.write_text("/**:\n  ros__parameters:\n    ilc:\n      kp: 4.0e5\n    multi_freq:\n      amplitudes: [1e-1, 2.0e-1, 3e-1]\n")
     p = P.load("nominal", files=[str(f)])
     assert p["ilc.kp"] == 4.0e5 and p["multi_freq.amplitudes"] == [0.1, 0.2, 0.3]
+
+
+@pytest.mark.parametrize("law", ["smc", "asmc", "ilc_asmc"])
+def test_stable_without_the_hysteresis(law):
+    """The hysteresis lowers the small-signal gain by up to alpha = 27 %: the loop must not rely on it."""
+    p = P.load("nominal", overrides={"law": law, "hysteresis.enabled": False, "seed": 2})
+    ms = list(run(p, 4))
+    assert ms[-1].e_rms < 150e-9 and ms[-1].e_max < 600e-9
+    assert ms[-1].e_rms <= ms[1].e_rms * 1.05
