@@ -62,12 +62,9 @@ def run_composed(args: list[str], namespace: str) -> int:
         for n in (sim, ctl, sup):
             ex.add_node(n)
         loop = rt.InlineLoop(ex)
-        loop.add(ctl.sub_spindle, ctl.on_spindle)
-        loop.add(ctl.sub_boundary, ctl.on_boundary)
-        loop.add(ctl.sub_enc, ctl.on_encoder)
-        loop.add(sup.sub_spindle, sup.on_spindle)
-        loop.add(sup.sub_enc, sup.on_encoder)
-        loop.add(sim.sub_cmd, sim.on_command)
+        for n in (ctl, sup, sim):             # one loop, one thread: the nodes' own hot subscriptions
+            for sub, handler in n.hot():
+                loop.add(sub, handler)
         loop.tick = lambda now: min((t for t in (sim.tick(now), ctl.tick(now)) if t is not None), default=None)
         n = sim.p["expect_subscribers"]
         if not rt.wait_for_subscribers([(sim.pub_enc, n), (sim.pub_spindle, n), (ctl.pub_cmd, 1)], ex,

@@ -42,7 +42,6 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -172,6 +171,11 @@ class ControllerNode(LifecycleNode):
             self.saver = None
 
     # -- per sample -----------------------------------------------------------------------
+    def hot(self) -> list:
+        """Subscriptions taken inline (spindle first: its phase serves the encoder sample)."""
+        return [(self.sub_spindle, self.on_spindle), (self.sub_enc, self.on_encoder),
+                (self.sub_boundary, self.on_boundary)]
+
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)
 
@@ -346,38 +350,25 @@ def autostart(node: ControllerNode) -> bool:
     return node.trigger_activate() == TransitionCallbackReturn.SUCCESS
 
 
+def _autostart_or_exit(node: ControllerNode, ex) -> int | None:
+    if autostart(node):
+        return None
+    print(f"controller: {node.config_error or 'activation refused'}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point (ros2 run): a SIGINT at any moment ends the node with exit code 0."""
-    try:
-        return _main(argv)
-    except KeyboardInterrupt:
-        return 0
+    """Entry point (ros2 run fts_control controller)."""
+    nodes: list[ControllerNode] = []
 
-
-def _main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
+    def make() -> ControllerNode:
+        nodes.append(ControllerNode())
+        return nodes[-1]
     try:
-        node = ControllerNode()
-        if not autostart(node):
-            print(f"controller: {node.config_error or 'activation refused'}", file=sys.stderr)
-            return 2
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
-        loop = rt.InlineLoop(ex)
-        loop.add(node.sub_spindle, node.on_spindle)
-        loop.add(node.sub_enc, node.on_encoder)
-        loop.add(node.sub_boundary, node.on_boundary)
-        loop.tick = node.tick
-        loop.run_until(lambda: False)
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
+        return rt.run_node("controller", make, argv, prepare=_autostart_or_exit)
     finally:
-        if node is not None:
+        for node in nodes:
             node._close_saver()              # the last learned state reaches the disk
-        if rclpy.ok():
-            rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

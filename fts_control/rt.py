@@ -13,12 +13,13 @@ processed by the same code, once, in order (one thread).
 """
 from __future__ import annotations
 
+import sys
 import time
 from typing import Any, Callable, Iterable
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -277,3 +278,46 @@ class SpindleInput:
     @property
     def omega(self) -> float:
         return self.tracker.omega
+
+
+def run_node(label: str, make: Callable[[], Any], argv: list[str] | None = None,
+             prepare: Callable[[Any, SingleThreadedExecutor], int | None] | None = None,
+             done: Callable[[Any], bool] = lambda node: False,
+             finish: Callable[[Any, SingleThreadedExecutor], None] | None = None) -> int:
+    """The main of a node process (``ros2 run``): init, build, the inline loop, a clean end.
+
+    ``make()`` builds the node; a start-up fault (ParameterError, ValueError) prints the
+    message and gives exit code 2.  The node's ``hot()`` subscriptions are taken inline,
+    its ``tick`` (if any) paces the loop.  ``prepare`` may return an exit code to stop
+    before the loop; ``finish`` runs after it unless rclpy was shut down (SIGINT).  A SIGINT
+    at any moment ends the process with exit code 0.
+    """
+    try:
+        rclpy.init(args=argv if argv is not None else sys.argv)
+        try:
+            try:
+                node = make()
+            except (P.ParameterError, ValueError) as exc:
+                print(f"{label}: {exc}", file=sys.stderr)
+                return 2
+            ex = SingleThreadedExecutor()
+            ex.add_node(node)
+            loop = InlineLoop(ex)
+            for sub, handler in node.hot():
+                loop.add(sub, handler)
+            loop.tick = getattr(node, "tick", None)
+            if prepare is not None:
+                rc = prepare(node, ex)
+                if rc is not None:
+                    return rc
+            loop.run_until(lambda: done(node))
+            if rclpy.ok() and finish is not None:
+                finish(node, ex)
+            return 0
+        except ExternalShutdownException:
+            return 0
+        finally:
+            if rclpy.ok():
+                rclpy.try_shutdown()
+    except KeyboardInterrupt:
+        return 0

@@ -27,7 +27,6 @@ from typing import Any
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -86,6 +85,10 @@ class SupervisorNode(Node):
             print(header() + f" {'true e_max':>10} {'true e_rms':>10}", flush=True)
 
     # -- per sample -------------------------------------------------------------------
+    def hot(self) -> list:
+        """Subscriptions taken inline, every sample (spindle first: its phase serves the encoder sample)."""
+        return [(self.sub_spindle, self.on_spindle), (self.sub_enc, self.on_encoder)]
+
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)
 
@@ -211,38 +214,16 @@ class SupervisorNode(Node):
         self.pub_diag.publish(DiagnosticArray(status=[self.status()]))
 
 
+def _flush(node: SupervisorNode, ex) -> None:
+    for _ in range(20):           # let the last messages go out
+        if not rclpy.ok():
+            break
+        ex.spin_once(timeout_sec=0.01)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point (ros2 run): a SIGINT at any moment ends the node with exit code 0."""
-    try:
-        return _main(argv)
-    except KeyboardInterrupt:
-        return 0
-
-
-def _main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    try:
-        try:
-            node = SupervisorNode()
-        except (P.ParameterError, ValueError) as exc:
-            print(f"supervisor: {exc}", file=sys.stderr)
-            return 2
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
-        loop = rt.InlineLoop(ex)
-        loop.add(node.sub_spindle, node.on_spindle)
-        loop.add(node.sub_enc, node.on_encoder)
-        loop.run_until(lambda: node.done)
-        for _ in range(20):           # let the last messages go out
-            if not rclpy.ok():
-                break
-            ex.spin_once(timeout_sec=0.01)
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if rclpy.ok():
-            rclpy.try_shutdown()
+    """Entry point (ros2 run fts_control supervisor)."""
+    return rt.run_node("supervisor", SupervisorNode, argv, done=lambda n: n.done, finish=_flush)
 
 
 if __name__ == "__main__":

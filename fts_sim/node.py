@@ -23,7 +23,6 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -164,6 +163,10 @@ class SimulatorNode(Node):
     def done(self) -> bool:
         return self.stopped
 
+    def hot(self) -> list:
+        """Subscriptions taken inline, every sample."""
+        return [(self.sub_cmd, self.on_command)]
+
     # -- slow path ----------------------------------------------------------------
     def rate(self) -> float:
         wall = time.monotonic() - self._wall_start if self.started else 0.0
@@ -199,49 +202,29 @@ class SimulatorNode(Node):
         return response
 
 
+def _wait_for_peers(node: SimulatorNode, ex) -> int | None:
+    n = node.p["expect_subscribers"]
+    if not rt.wait_for_subscribers([(node.pub_enc, n), (node.pub_spindle, n)], ex, node.p["start_timeout"]):
+        node.get_logger().error("peers did not appear: no start")
+        return 1
+    if node.lockstep:
+        while node.sub_cmd.get_publisher_count() < 1 and rclpy.ok():
+            ex.spin_once(timeout_sec=0.02)
+    node.start()
+    return None
+
+
+def _report(node: SimulatorNode, ex) -> None:
+    node.publish_diagnostics()
+    node.get_logger().info(f"done: {node.plant.k} samples, {node.rate():.0f} samples/s, "
+                           f"{node.missing_commands} missing, {node.late_commands} late, "
+                           f"{node.stale_commands} stale commands")
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point (ros2 run): a SIGINT at any moment ends the node with exit code 0."""
-    try:
-        return _main(argv)
-    except KeyboardInterrupt:
-        return 0
-
-
-def _main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    try:
-        try:
-            node = SimulatorNode()
-        except P.ParameterError as exc:
-            print(f"simulator: {exc}", file=sys.stderr)
-            return 2
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
-        loop = rt.InlineLoop(ex)
-        loop.add(node.sub_cmd, node.on_command)
-        loop.tick = node.tick
-        n = node.p["expect_subscribers"]
-        checks = [(node.pub_enc, n), (node.pub_spindle, n)]
-        if not rt.wait_for_subscribers(checks, ex, node.p["start_timeout"]):
-            node.get_logger().error("peers did not appear: no start")
-            return 1
-        if node.lockstep:
-            while node.sub_cmd.get_publisher_count() < 1 and rclpy.ok():
-                ex.spin_once(timeout_sec=0.02)
-        node.start()
-        loop.run_until(lambda: node.done)
-        if not rclpy.ok():            # SIGINT: rclpy has shut the context down already
-            return 0
-        node.publish_diagnostics()
-        node.get_logger().info(f"done: {node.plant.k} samples, {node.rate():.0f} samples/s, "
-                               f"{node.missing_commands} missing, {node.late_commands} late, "
-                               f"{node.stale_commands} stale commands")
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if rclpy.ok():
-            rclpy.try_shutdown()
+    """Entry point (ros2 run fts_control simulator)."""
+    return rt.run_node("simulator", SimulatorNode, argv, prepare=_wait_for_peers, done=lambda n: n.done,
+                       finish=_report)
 
 
 if __name__ == "__main__":

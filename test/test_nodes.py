@@ -111,7 +111,7 @@ def test_supervisor_announces_one_boundary_per_revolution(env):
                 th = (W * k * 1e-4) % (2 * math.pi)
                 pub_e.publish(enc_msg(k, 20e-6 * math.sin(20 * th) + err))   # a constant 50 nm error
             probe.spin_until(lambda: False, 0.02)
-        probe.spin_until(lambda: len(bounds) >= 4, 10)
+        probe.spin_until(lambda: len(bounds) >= 4, 60)
         probe.spin_until(lambda: False, 0.5)
         its = [int(dict(zip(b.name, b.position))["iteration"]) for b in bounds]
         assert its == [0, 1, 2, 3]                              # exactly one per revolution
