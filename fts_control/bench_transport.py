@@ -1,6 +1,6 @@
 """Benchmark of the cell's transport: lockstep closed-loop rate, each beside its raw rclpy baseline.
 
-    python -m fts_control.bench_transport [--samples N] [--warmup W] [--json-only]
+    python -m fts_control.bench_transport [--samples N] [--warmup W] [--repeat R] [--json-only]
 
 One run measures, one after the other (never concurrently: the cell is meant for a
 2-core host), each on its own ``ROS_DOMAIN_ID`` (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``)
@@ -28,15 +28,26 @@ and in its own namespace, in fresh processes:
     10 kHz, whose stamp is the sample time, and reads the wall clock at the first
     phase message of sample >= W and of sample >= W+N.  The simulator's own final log
     line (``done: N samples, R samples/s`` since its start(), warm-up included) is
-    reported beside it (``separate_rate_sim_log``).
+    reported beside it (``separate_rate_sim_log``).  The probe is a 4th process woken
+    at 1 kHz (~15 us CPU per sample): measured against runs without it, it costs the
+    separate cell some 2-4 % of its rate, which is within the noise of a shared host.
 ``separate_raw``
     the raw ping-pong of ``composed_raw`` as three processes (simulator-like,
     controller-like, supervisor-like); the simulator-like process times the window
     itself (no probe needed: it is our code), and reports its whole-run rate
     since its start too (``separate_raw_whole``, the form of the simulator's log line).
 
+Every window also records the CPU time of each process of the measurement and of the
+whole machine (``/proc``): CPU microseconds per sample per process, and the cores the
+*rest of the machine* used meanwhile -- on a shared 2-core host another session's load
+shows up there, and the figure beside it is low.  ``--repeat`` rounds (default 2) of the
+four measurements run one after the other; the best (least disturbed) of each is kept,
+every run is in the JSON (``runs``, ``other_load_cores``).
+
 Targets (printed, never asserted): composed >= 10 000 samples/s; separate >= 80 % of
-separate_raw.  The last line of stdout is one JSON object with the figures.
+separate_raw.  The last line of stdout is one JSON object with the figures
+(``composed_rate``, ``composed_raw``, ``separate_rate``, ``separate_raw`` in samples/s,
+the ratios, the machine, the date); exit code 1 if a measurement failed.
 """
 from __future__ import annotations
 
@@ -548,7 +559,7 @@ def _tail(text: str, n: int = 15) -> str:
 
 def measure_single(a, name: str, worker: str, domain: int, tmp: Path) -> dict[str, Any]:
     """composed_rate / composed_raw: one worker process."""
-    ns = f"bench_{name}_{os.getpid()}"
+    ns = f"bench_{name}_{os.getpid()}_{a.round}"
     with Procs(_env(domain), tmp) as procs:
         p = procs.start(name, _worker_cmd(a, worker, ns))
         why = _wait([p], time.monotonic() + a.timeout)
@@ -563,7 +574,7 @@ def measure_single(a, name: str, worker: str, domain: int, tmp: Path) -> dict[st
 def measure_separate(a, domain: int, tmp: Path, ts_ns: int) -> dict[str, Any]:
     """The three real nodes as processes, timed by a probe on the spindle topic."""
     from . import cell
-    ns = f"bench_sep_{os.getpid()}"
+    ns = f"bench_sep_{os.getpid()}_{a.round}"
     total = a.warmup + a.samples + a.margin
     args = cell.ros_args("nominal", "tuned", [], "ilc_asmc", 0, "lockstep", ["-p", f"max_samples:={total}"])
     args += ["-r", f"__ns:=/{ns}"]
@@ -572,7 +583,7 @@ def measure_separate(a, domain: int, tmp: Path, ts_ns: int) -> dict[str, Any]:
         # the probe, then the simulator; controller and supervisor only once the probe sees the
         # simulator's spindle publisher (the simulator starts when they are there): the probe is
         # then in time for sample W whatever the discovery order
-        pids_file = tmp / "separate.pids"
+        pids_file = tmp / f"separate_{a.round}.pids"
         probe = procs.start("probe", _worker_cmd(a, "probe", ns, ts_ns=ts_ns, timeout=a.timeout,
                                                  pids_file=pids_file))
         sim = procs.start("simulator", [py, "-m", "fts_sim.node"] + args)
@@ -603,7 +614,7 @@ def measure_separate(a, domain: int, tmp: Path, ts_ns: int) -> dict[str, Any]:
 
 
 def measure_separate_raw(a, domain: int, tmp: Path) -> dict[str, Any]:
-    ns = f"bench_sepraw_{os.getpid()}"
+    ns = f"bench_sepraw_{os.getpid()}_{a.round}"
     with Procs(_env(domain), tmp) as procs:
         ctl = procs.start("raw_ctl", _worker_cmd(a, "raw_ctl", ns))
         sup = procs.start("raw_sup", _worker_cmd(a, "raw_sup", ns))
@@ -664,52 +675,55 @@ def orchestrate(a: argparse.Namespace) -> int:
     ts_ns = int(round(float(P.load("nominal")["sample_time"]) * 1e9))
     info = machine()
     base = _domain_base(a)
-    only = set(a.only.split(",")) if a.only else set(MEASUREMENTS)
-    bad = only - set(MEASUREMENTS)
+    only = [m for m in MEASUREMENTS if not a.only or m in a.only.split(",")]
+    bad = set(filter(None, a.only.split(","))) - set(MEASUREMENTS)
     if bad:
         print(f"bench_transport: unknown measurement(s) {', '.join(sorted(bad))}", file=sys.stderr)
         return 2
     say: Callable[[str], None] = (lambda s: None) if a.json_only else (lambda s: print(s, flush=True))
     say(f"# bench_transport {info['date']}: {info['machine']}, {info['nproc']} CPUs, Python {info['python']}, "
         f"ros-jazzy-rclpy {info['ros-jazzy-rclpy']}, ros-fastrtps {info['ros-fastrtps']}, "
-        f"load {info.get('loadavg')}")
-    say(f"# lockstep, scenario nominal, law ilc_asmc; {a.samples} samples timed after {a.warmup} warm-up "
-        f"samples; domains {base}..{base + 3}")
-    results: dict[str, dict[str, Any]] = {}
+        f"ros-rmw-fastrtps-cpp {info['ros-rmw-fastrtps-cpp']}, load average {info.get('loadavg')}")
+    say(f"# lockstep, scenario nominal, law ilc_asmc; {a.samples} samples timed after {a.warmup} warm-up samples; "
+        f"{a.repeat} round(s), best of each kept; domains {base}..{base + 3}")
+    runs: dict[str, list[dict[str, Any]]] = {m: [] for m in only}
     t_all = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="bench_transport_") as tmpdir:
         tmp = Path(tmpdir)
-        for i, name in enumerate(MEASUREMENTS):
-            if name not in only:
-                continue
-            domain = base + i
-            t0 = time.monotonic()
-            try:
-                if name == "composed_rate":
-                    r = measure_single(a, name, "composed_rate", domain, tmp)
-                elif name == "composed_raw":
-                    r = measure_single(a, name, "composed_raw", domain, tmp)
-                elif name == "separate_rate":
-                    r = measure_separate(a, domain, tmp, ts_ns)
+        for rnd in range(a.repeat):
+            a.round = rnd
+            for name in only:
+                domain = base + MEASUREMENTS.index(name)
+                t0 = time.monotonic()
+                try:
+                    if name in ("composed_rate", "composed_raw"):
+                        r = measure_single(a, name, name, domain, tmp)
+                    elif name == "separate_rate":
+                        r = measure_separate(a, domain, tmp, ts_ns)
+                    else:
+                        r = measure_separate_raw(a, domain, tmp)
+                except KeyboardInterrupt:
+                    print("bench_transport: interrupted", file=sys.stderr)
+                    return 130
+                r["elapsed_s"] = round(time.monotonic() - t0, 2)
+                r["domain"] = domain
+                runs[name].append(r)
+                rate = r.get("rate")
+                if rate:
+                    cpu = ", ".join(f"{k} {v:.0f}" for k, v in r.get("cpu_us_per_sample", {}).items())
+                    say(f"#   {name:<14} {rate:>7.0f} samples/s  ({r['elapsed_s']:4.1f} s; CPU us/sample: {cpu}; "
+                        f"rest of the machine {r.get('other_load_cores', '-')} cores)")
                 else:
-                    r = measure_separate_raw(a, domain, tmp)
-            except KeyboardInterrupt:
-                print("bench_transport: interrupted", file=sys.stderr)
-                return 130
-            r["elapsed_s"] = round(time.monotonic() - t0, 2)
-            r["domain"] = domain
-            results[name] = r
-            rate = r.get("rate")
-            if rate:
-                cpu = ", ".join(f"{k} {v:.0f}" for k, v in r.get("cpu_us_per_sample", {}).items())
-                say(f"#   {name:<14} {rate:>9.0f} samples/s  ({r['elapsed_s']:.1f} s; CPU us/sample: {cpu}; "
-                    f"other load {r.get('other_load_cores', '-')} cores)")
-            else:
-                say(f"#   {name:<14}    FAILED: {r.get('error', '')}")
+                    say(f"#   {name:<14}  FAILED: {r.get('error', '')}")
     elapsed = time.monotonic() - t_all
 
+    best: dict[str, dict[str, Any]] = {}
+    for name, rs in runs.items():
+        ok = [r for r in rs if r.get("rate")]
+        best[name] = max(ok, key=lambda r: r["rate"]) if ok else (rs[-1] if rs else {})
+
     def rate(name: str) -> float | None:
-        v = results.get(name, {}).get("rate")
+        v = best.get(name, {}).get("rate")
         return float(v) if v else None
 
     cr, craw, sr, sraw = (rate(n) for n in MEASUREMENTS)
@@ -724,39 +738,51 @@ def orchestrate(a: argparse.Namespace) -> int:
     def verdict(ok):
         return "-" if ok is None else ("met" if ok else "NOT met")
 
+    def us(v):
+        return f(1e6 / v if v else None, "{:.1f}")
+
+    cmp_, sep, srw = best.get("composed_rate", {}), best.get("separate_rate", {}), best.get("separate_raw", {})
     if not a.json_only:
         print()
-        print(f"{'':<10} {'cell [samples/s]':>17} {'raw [samples/s]':>16} {'cell/raw':>9}   target")
-        print(f"{'composed':<10} {f(cr):>17} {f(craw):>16} {f(ratio_c, '{:.3f}'):>9}   "
-              f"composed >= {COMPOSED_TARGET:.0f} samples/s: {verdict(ok_c)}")
-        print(f"{'separate':<10} {f(sr):>17} {f(sraw):>16} {f(ratio_s, '{:.3f}'):>9}   "
-              f"separate >= {SEPARATE_TARGET:.0%} of separate_raw: {verdict(ok_s)}")
-        sep, srw, cmp_ = results.get("separate_rate", {}), results.get("separate_raw", {}), \
-            results.get("composed_rate", {})
-        print(f"# whole-run rates (warm-up included; the form of the simulator's log line / the cell's last line):"
-              f" composed {f(cmp_.get('whole_run_rate'))}, separate simulator log {f(sep.get('sim_log_rate'))}, "
+        print(f"{'[samples/s]':<12} {'cell':>8} {'raw':>8} {'cell/raw':>9}   target")
+        print(f"{'composed':<12} {f(cr):>8} {f(craw):>8} {f(ratio_c, '{:.3f}'):>9}   "
+              f"composed_rate >= {COMPOSED_TARGET:.0f} samples/s: {verdict(ok_c)}")
+        print(f"{'separate':<12} {f(sr):>8} {f(sraw):>8} {f(ratio_s, '{:.3f}'):>9}   "
+              f"separate_rate >= {SEPARATE_TARGET:.0%} of separate_raw: {verdict(ok_s)}")
+        print(f"# per sample: composed {us(cr)} us vs raw {us(craw)} us; separate {us(sr)} us vs raw {us(sraw)} us")
+        print(f"# whole runs, warm-up included (the form of the cell's last line / the simulator's log line): "
+              f"composed {f(cmp_.get('whole_run_rate'))}, separate {f(sep.get('sim_log_rate'))}, "
               f"separate raw {f(srw.get('whole_run_rate'))} samples/s")
-        print(f"# per sample: composed {f(1e6 / cr if cr else None, '{:.1f}')} us vs raw "
-              f"{f(1e6 / craw if craw else None, '{:.1f}')} us; separate {f(1e6 / sr if sr else None, '{:.1f}')} us "
-              f"vs raw {f(1e6 / sraw if sraw else None, '{:.1f}')} us; total {elapsed:.1f} s")
-        for name, r in results.items():
-            if r.get("rate") is None:
-                print(f"# {name} failed: {r.get('error')}")
+        print("# separate_rate is timed by a probe on the spindle topic (1 kHz) in a 4th process; separate_raw "
+              "inside the raw simulator; composed ones inside the process")
+        loaded = [f"{n} {r.get('other_load_cores')}" for n, r in best.items()
+                  if (r.get("other_load_cores") or 0) >= 0.25]
+        if loaded:
+            print(f"# WARNING: other processes used >= 0.25 cores during: {', '.join(loaded)} "
+                  "(a shared host: those figures are low)")
+        print(f"# date {info['date']}, {elapsed:.1f} s in all")
+        for name, rs in runs.items():
+            for r in rs:
+                if not r.get("rate"):
+                    print(f"# {name} failed: {r.get('error')}")
     summary: dict[str, Any] = {
         "composed_rate": cr, "composed_raw": craw, "separate_rate": sr, "separate_raw": sraw,
         "composed_ratio": ratio_c, "separate_ratio": ratio_s,
         "composed_target": COMPOSED_TARGET, "separate_target_ratio": SEPARATE_TARGET,
         "composed_target_met": ok_c, "separate_target_met": ok_s,
-        "composed_rate_whole": results.get("composed_rate", {}).get("whole_run_rate"),
-        "separate_rate_sim_log": results.get("separate_rate", {}).get("sim_log_rate"),
-        "separate_raw_whole": results.get("separate_raw", {}).get("whole_run_rate"),
-        "samples": a.samples, "warmup": a.warmup, "elapsed_s": round(elapsed, 2),
-        "details": {k: {kk: vv for kk, vv in v.items() if kk != "error"} for k, v in results.items()},
-        "errors": {k: v["error"].splitlines()[0] for k, v in results.items() if v.get("error")},
+        "composed_rate_whole": cmp_.get("whole_run_rate"),
+        "separate_rate_sim_log": sep.get("sim_log_rate"),
+        "separate_raw_whole": srw.get("whole_run_rate"),
+        "runs": {n: [r.get("rate") for r in rs] for n, rs in runs.items()},
+        "other_load_cores": {n: [r.get("other_load_cores") for r in rs] for n, rs in runs.items()},
+        "samples": a.samples, "warmup": a.warmup, "repeat": a.repeat, "elapsed_s": round(elapsed, 2),
+        "details": {n: {k: v for k, v in r.items() if k != "error"} for n, r in best.items()},
+        "errors": {n: [r["error"].splitlines()[0] for r in rs if r.get("error")] for n, rs in runs.items()
+                   if any(r.get("error") for r in rs)},
     }
     summary.update(info)
     print(json.dumps(summary), flush=True)
-    return 0 if all(results[n].get("rate") for n in results) and len(results) == len(only) else 1
+    return 0 if all(rate(n) for n in only) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -765,6 +791,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=20_000, help="samples timed per measurement (default 20000)")
     ap.add_argument("--warmup", type=int, default=None,
                     help="samples before the timed window (default: min(2000, samples))")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="rounds of the four measurements; the best (least disturbed) of each is kept (default 2)")
     ap.add_argument("--json-only", action="store_true", help="print only the JSON line")
     ap.add_argument("--only", default="", help="comma-separated subset of " + ", ".join(MEASUREMENTS))
     ap.add_argument("--domain-base", type=int, default=None,
@@ -778,8 +806,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pids", default="", help=argparse.SUPPRESS)
     ap.add_argument("--pids-file", default="", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.samples < 1:
-        ap.error("--samples must be >= 1")
+    if a.samples < 1 or a.repeat < 1:
+        ap.error("--samples and --repeat must be >= 1")
+    a.round = 0
     if a.warmup is None:
         a.warmup = min(2000, a.samples)
     if a.margin is None:

@@ -40,7 +40,7 @@ def run_composed(args: list[str], namespace: str) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from fts_sim.node import SimulatorNode
+    from fts_sim.node import SimulatorNode, settle
 
     from . import rt
     from .controller_node import ControllerNode, autostart
@@ -71,6 +71,8 @@ def run_composed(args: list[str], namespace: str) -> int:
                                        sim.p["start_timeout"]):
             print("cell: the nodes did not discover each other", file=sys.stderr)
             return 1
+        if not sim.lockstep:
+            settle(ex)
         t0 = time.monotonic()
         sim.start()
         loop.run_until(lambda: sup.done or sim.done)
@@ -79,8 +81,10 @@ def run_composed(args: list[str], namespace: str) -> int:
             return 0
         for _ in range(10):
             ex.spin_once(timeout_sec=0.005)
+        extra = "" if sim.lockstep else (f", {sim.missing_commands} missing and {sim.late_commands} late "
+                                         f"commands at rate_factor {sim.p['rate_factor']}")
         print(f"# {sim.plant.k} samples in {wall:.2f} s wall: {sim.plant.k / wall:.0f} samples/s "
-              f"({sim.p['mode']}, composed)", flush=True)
+              f"({sim.p['mode']}, composed{extra})", flush=True)
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
@@ -144,10 +148,11 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--namespace", default="", help="namespace of the cell (one per FTS axis)")
     ap.add_argument("--mode", default="lockstep", choices=("lockstep", "free_running"))
     ap.add_argument("--separate", action="store_true", help="three processes instead of one")
+    ap.add_argument("--rate-factor", type=float, default=1.0, help="free_running: pace as a fraction of real time")
     a = ap.parse_args(argv)
     try:
         args = ros_args(a.scenario, a.profile, [str(Path(f).resolve()) for f in a.params_file], a.controller,
-                        a.iterations, a.mode, extra)
+                        a.iterations, a.mode, ["-p", f"rate_factor:={a.rate_factor}"] + extra)
     except P.ParameterError as exc:
         print(f"cell: {exc}", file=sys.stderr)
         return 2

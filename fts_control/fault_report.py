@@ -21,12 +21,16 @@ from . import faults
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fts_control.fault_report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="accepted for compatibility: the campaign is short already")
+    ap.add_argument("--quick", action="store_true",
+                    help="a subset: managed start, killed controller, spindle stop, bad input (about 1 min)")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID to use (default: a private one)")
     ap.add_argument("--details", metavar="FILE", help="write every result record (checks, kept values) as JSON")
+    ap.add_argument("--controller-module", default="fts_control.controller_node", help=argparse.SUPPRESS)
+    ap.add_argument("--supervisor-module", default="fts_control.supervisor_node", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     env = faults.isolated_env(a.domain)
-    c = faults.run_campaign(quick=a.quick, log=lambda line: print(line, flush=True), env=env)
+    c = faults.run_campaign(quick=a.quick, log=lambda line: print(line, flush=True), env=env,
+                            controller_module=a.controller_module, supervisor_module=a.supervisor_module)
     t = c.totals()
     print()
     print(f"faults injected        {t['faults_injected']}")
@@ -35,8 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"out-of-range outputs   {t['out_of_range_outputs']}")
     print(f"slew-limit violations  {t['slew_violations']}")
     print(f"learning lost on restart (iterations)  {t['iterations_lost']}")
-    if t["failed"]:
-        print("not survived: " + "; ".join(t["failed"]))
+    if t["not_survived"]:
+        print("not survived: " + "; ".join(t["not_survived"]))
+        known = sorted({k for r in c.results for k in r.failed if k in faults.KNOWN_ISSUES})
+        for k in known:
+            print(f"  defect: {faults.KNOWN_ISSUES[k]}")
     print(f"campaign time          {t['seconds']} s")
     if a.details:
         with open(a.details, "w") as f:

@@ -157,6 +157,7 @@ class Relay:
         self.prev_valid: bytes | None = None
         self.max_stamp = -1                  # newest stamp received from the simulator
         self.revolutions = 0                 # spindle index passes (from the true phase)
+        self.revolution_times: deque[float] = deque(maxlen=8)
         self._theta_prev = math.nan
         self._spd_stamps: list[int] = []     # phase messages forwarded, increasing stamps (as the tracker keeps)
         self._spd_bad: list[bool] = []
@@ -191,6 +192,7 @@ class Relay:
         theta = _F64.unpack_from(raw, offs[0])[0]
         if theta < self._theta_prev - math.pi:
             self.revolutions += 1
+            self.revolution_times.append(time.monotonic())
         self._theta_prev = theta
         bad = False
         plan = self.spd_plan
@@ -334,6 +336,7 @@ class Monitor:
         self.eta_violations = 0
         self.uilc_nonfinite = 0
         self.diags: list[tuple[float, dict]] = []     # (monotonic time received, status) of the controller
+        self.others: dict[str, dict] = {}             # the newest status of every node, by name
         self.metrics: list[tuple[float, dict]] = []
         self._state_off: dict[int, int] = {}
         self._pos_off = -1
@@ -391,6 +394,7 @@ class Monitor:
     def on_diag(self, msg) -> None:
         now = time.monotonic()
         for s in msg.status:
+            self.others[s.name] = {kv.key: kv.value for kv in s.values}
             if s.name == self.controller_fqn:
                 d = {kv.key: kv.value for kv in s.values}
                 d["_level"] = int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level)
@@ -530,9 +534,21 @@ class Harness:
     def metrics_after(self, t: float) -> list[dict]:
         return [m for tt, m in self.mon.metrics if tt >= t]
 
-    def wait_revolutions(self, n: int, timeout: float) -> bool:
+    @property
+    def rev_s(self) -> float:
+        """Wall seconds per spindle revolution lately (lockstep runs slower than real time)."""
+        t = list(self.relay.revolution_times)
+        if len(t) < 2:
+            return 3.0
+        return max(0.5, min(10.0, (t[-1] - t[0]) / (len(t) - 1)))
+
+    def revs(self, n: float, margin: float = 3.0) -> float:
+        """A timeout for n revolutions."""
+        return n * self.rev_s * 1.5 + margin
+
+    def wait_revolutions(self, n: int, timeout: float | None = None) -> bool:
         r0 = self.relay.revolutions
-        return self.run_until(lambda: self.relay.revolutions >= r0 + n, timeout)
+        return self.run_until(lambda: self.relay.revolutions >= r0 + n, timeout or self.revs(n))
 
     def close(self) -> None:
         try:
@@ -630,7 +646,9 @@ class Cell:
                  persistence_path: str = "", workdir: str | None = None, supervisor: bool = True,
                  controller_args: Iterable[str] = (), sim_args: Iterable[str] = (),
                  controller_module: str = "fts_control.controller_node", scenario: str = "nominal",
-                 relay: bool = True, sample_time: float = TS, time_base: str | None = None) -> None:
+                 relay: bool = True, sample_time: float = TS, time_base: str | None = None,
+                 supervisor_module: str = "fts_control.supervisor_node",
+                 resend_timeout: float = RESEND_TIMEOUT) -> None:
         self.env = env if env is not None else isolated_env()
         self.namespace = namespace.strip("/")
         self.mode = mode
@@ -642,7 +660,7 @@ class Cell:
         self.workdir = Path(workdir)
         common = ["--ros-args", "--params-file", scenario_file(scenario), "-p", "law:=ilc_asmc",
                   "-p", "iterations:=0", "-p", "on_done:=continue", "-p", f"mode:={mode}",
-                  "-p", f"resend_timeout:={RESEND_TIMEOUT}", "-p", f"safety.watchdog_timeout:={WATCHDOG_TIMEOUT}",
+                  "-p", f"resend_timeout:={resend_timeout}", "-p", f"safety.watchdog_timeout:={WATCHDOG_TIMEOUT}",
                   "-r", f"__ns:=/{self.namespace}"]
         self.time_base = time_base or ("wall" if mode == "free_running" else "stamp")
         if self.time_base == "wall":
@@ -662,10 +680,11 @@ class Cell:
             "simulator": Proc("simulator", "fts_sim.node", common + list(sim_args), self.env, self.workdir),
         }
         if supervisor:
-            self.procs["supervisor"] = Proc("supervisor", "fts_control.supervisor_node", common, self.env,
+            self.procs["supervisor"] = Proc("supervisor", supervisor_module, common, self.env,
                                             self.workdir)
         self.h: Harness | None = None
         self.started = False
+        self.notes: list[str] = []
 
     def __getitem__(self, name: str) -> Proc:
         return self.procs[name]
@@ -721,6 +740,26 @@ class Cell:
 
 
 # -- results -----------------------------------------------------------------------------------------------
+# Checks that fail with the nodes/core as they are, each with the defect found (see the campaign report).
+# test/test_faults.py asserts every other check and marks the test xfail while one of these fails.
+C_YAML = "malformed YAML: exit code 2, a message naming the file and line, no traceback"
+C_PHASE_RANGE = "every sample extrapolated from an out-of-range phase message rejected"
+C_PHASE_NONFINITE = "controller survives NaN/Inf phase messages"
+C_BURST_LEARNED = "tracking still small after the bursts (the transient is not learned)"
+C_SUP_RECOVERS = "supervisor recovers after SIGCONT (metrics and announcements continue)"
+C_SUP_RESTART = "learning resumes once the restarted supervisor announces boundaries"
+C_NO_ANNOUNCE = "learning stopped while no boundary was announced"
+KNOWN_ISSUES = {
+    C_YAML: "controller_node.main: rclpy.init raises RCLError on an unparsable --params-file (exit 1, traceback)",
+    C_PHASE_RANGE: "spindle_phase.PhaseTracker.at wraps an out-of-range theta into [0, 2 pi): accepted, wrong bin",
+    C_PHASE_NONFINITE: "spindle_phase.wrap raises on a NaN/Inf theta or omega: the controller process dies",
+    C_BURST_LEARNED: "safety.SafeController: the open-loop transient after held samples is learned by the ILC",
+    C_SUP_RECOVERS: "rt.SpindleInput.theta_at waits 20 ms for each sample older than its phase history: livelock",
+    C_SUP_RESTART: "controller_node.on_boundary ignores iteration numbers <= the last one: a restarted supervisor",
+    C_NO_ANNOUNCE: "controller.Controller.arm counts up while the controller is not stepped (faults): learns unarmed",
+}
+
+
 @dataclass
 class FaultResult:
     name: str
@@ -729,6 +768,7 @@ class FaultResult:
     bad_inputs: int = 0
     details: str = ""
     checks: dict[str, bool] = field(default_factory=dict)
+    notes: dict[str, str] = field(default_factory=dict)
     kept: dict[str, Any] = field(default_factory=dict)
     out_of_range_outputs: int = 0
     slew_violations: int = 0
@@ -738,23 +778,30 @@ class FaultResult:
     def check(self, name: str, ok: bool, note: str = "") -> bool:
         self.checks[name] = bool(ok)
         if not ok:
-            self.details += (" " if self.details else "") + f"FAILED {name}" + (f" ({note})" if note else "") + ";"
+            self.notes[name] = note
         return bool(ok)
 
     def finish(self) -> FaultResult:
         self.survived = self.injected and bool(self.checks) and all(self.checks.values())
         return self
 
+    @property
+    def failed(self) -> list[str]:
+        return [k for k, v in self.checks.items() if not v]
+
+    def failure_text(self) -> str:
+        return "; ".join(f"FAILED {k}" + (f" ({self.notes[k]})" if self.notes.get(k) else "") for k in self.failed)
+
     def as_dict(self) -> dict:
         return {"name": self.name, "injected": self.injected, "survived": self.survived,
                 "bad_inputs": self.bad_inputs, "details": self.details, "checks": self.checks,
-                "kept": self.kept, "out_of_range_outputs": self.out_of_range_outputs,
-                "slew_violations": self.slew_violations, "iterations_lost": self.iterations_lost,
-                "seconds": round(self.seconds, 2)}
+                "failed": {k: self.notes.get(k, "") for k in self.failed}, "kept": self.kept,
+                "out_of_range_outputs": self.out_of_range_outputs, "slew_violations": self.slew_violations,
+                "iterations_lost": self.iterations_lost, "seconds": round(self.seconds, 2)}
 
 
 class _Window:
-    """Counters of the monitor and relay from the start of a fault."""
+    """Counters of the monitor and the relay from the start of a fault."""
 
     def __init__(self, cell: Cell) -> None:
         self.cell = cell
@@ -770,381 +817,118 @@ class _Window:
         return self.cell.h.relay.snapshot()[key] - self.relay0[key]
 
     def bad_delta(self) -> dict[str, int]:
-        now = self.cell.h.relay.bad
-        return {k: v - self.relay0["bad"].get(k, 0) for k, v in now.items() if v - self.relay0["bad"].get(k, 0)}
+        old = self.relay0["bad"]
+        return {k: v - old.get(k, 0) for k, v in self.cell.h.relay.bad.items() if v - old.get(k, 0)}
 
-    def output_checks(self, r: FaultResult, name_alive: Iterable[str] = ("controller", "simulator")) -> None:
-        """The checks every fault has: outputs in range and slew, eta_hat bounded, nodes alive."""
+    def output_checks(self, r: FaultResult, alive: Iterable[str] = ("controller", "simulator")) -> None:
+        """The checks of every fault: outputs in range and within the slew limit, eta_hat bounded, nodes alive."""
         h = self.cell.h
         oor, slew = self.delta("out_of_range"), self.delta("slew_violations")
         r.out_of_range_outputs += oor
         r.slew_violations += slew
         r.kept["outputs_checked"] = self.delta("outputs")
-        r.kept["max_step_V"] = round(h.mon.max_step, 6)
-        r.check("outputs within [u_min, u_max]", oor == 0, "; ".join(h.mon.violations[self.viol0:][:3]))
-        r.check("slew limit kept", slew == 0, "; ".join(h.mon.violations[self.viol0:][:3]))
-        r.check("eta_hat <= asmc.eta_max and u_ILC finite",
+        r.kept["largest_step_V"] = round(h.mon.max_step, 6)
+        news = "; ".join(h.mon.violations[self.viol0:][:3])
+        r.check("outputs finite and within [u_min, u_max]", oor == 0, news)
+        r.check("output steps within the slew limit", slew == 0, news)
+        r.check("eta_hat <= asmc.eta_max, u_ILC finite",
                 self.delta("eta_violations") == 0 and self.delta("uilc_nonfinite") == 0,
-                f"eta max seen {h.mon.eta_max_seen}")
+                f"largest eta_hat {h.mon.eta_max_seen}")
         r.kept["eta_hat_max"] = h.mon.eta_max_seen
-        for n in name_alive:
+        for n in alive:
             p = self.cell.procs.get(n)
             if p is not None:
-                r.check(f"{n} alive", p.alive(), f"exit code {p.returncode()}: {_tail(p.log(), 300)}")
+                r.check(f"{n} alive", p.alive(), f"exit code {p.returncode()}: {_tail(p.log(), 200)}")
 
 
 def _tail(text: str, n: int) -> str:
-    text = " ".join(text.split())
-    return text[-n:]
+    return " ".join(text.split())[-n:]
+
+
+OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
 
 
 def _level(d: dict | None) -> int:
     return int(d["_level"]) if d else -1
 
 
-OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
-
-
 def _learned(d: dict | None) -> int:
     return int(dval(d, "learned_iterations", -1))
 
 
-def _fresh_learned(h: Harness, timeout: float = 3.0) -> int:
-    return _learned(h.diag(timeout=timeout))
+def _state(d: dict | None) -> str | None:
+    return d.get("state") if d else None
 
 
-def _rms_after(h: Harness, t: float, skip: int = 1, take: int = 1, timeout: float = 15.0) -> list[float]:
-    """e_rms_nm of iterations measured after monotonic time t (skipping ``skip``)."""
-    h.run_until(lambda: len(h.metrics_after(t)) >= skip + take, timeout)
-    ms = h.metrics_after(t)[skip:skip + take]
-    return [m["e_rms_nm"] for m in ms]
+def _rms_after(h: Harness, t: float, skip: int = 0, take: int = 1, timeout: float | None = None) -> list[float]:
+    """e_rms_nm of the iterations the supervisor reported after monotonic time t (skipping ``skip``)."""
+    h.run_until(lambda: len(h.metrics_after(t)) >= skip + take, timeout or h.revs(skip + take + 1))
+    return [m["e_rms_nm"] for m in h.metrics_after(t)[skip:skip + take]]
 
 
-# -- the faults ---------------------------------------------------------------------------------------------
-def warm_up(cell: Cell, iterations: int = 2, timeout: float = 40.0) -> dict:
-    """Let the controller learn a few iterations; returns the supervisor's first metrics."""
-    h = cell.h
-    ok = h.run_until(lambda: len(h.mon.metrics) >= iterations and _learned(h.last_diag()) >= iterations - 1,
-                     timeout)
-    if not ok:
-        raise RuntimeError(f"warm-up: {len(h.mon.metrics)} iterations measured, "
-                           f"learned {_learned(h.last_diag())}")
-    return h.mon.metrics[0][1]
+def _unlearned_rms(h: Harness) -> float:
+    return h.mon.metrics[0][1]["e_rms_nm"] if h.mon.metrics else math.inf
 
 
-def bad_encoder_plan(scale: int = 1) -> list[Action]:
-    """NaN, Inf and out-of-range y bursts, duplicates and out-of-order stamps: 1000 bad inputs at scale 1."""
-    gap = Action("pass", 400)
-    plan = []
-    for kind, value, n in (("y", math.nan, 200), ("y", math.inf, 100), ("y", -math.inf, 100), ("y", 1.0, 100),
-                           ("y", -5e-3, 100), ("dup", 0.0, 200), ("backwards", 0.0, 200)):
-        plan += [Action(kind, max(1, n * scale // 1), value), Action(gap.kind, gap.n)]
-    return plan
+def warm_up(cell: Cell, iterations: int = 2, timeout: float = 45.0, resets: int = 2) -> None:
+    """Run until the supervisor measured ``iterations`` and the controller learned at least iterations - 1.
 
-
-def _expect_rejected(w: _Window, d0: dict | None, d1: dict | None) -> tuple[int, int, int]:
-    """(rejected delta seen on /diagnostics, expected from the relay, no-phase delta)."""
-    seen = int(dval(d1, "rejected_inputs") - dval(d0, "rejected_inputs"))
-    nophase = int(dval(d1, "samples_without_phase") - dval(d0, "samples_without_phase"))
-    # an out-of-order sample older than the newest phase message has no phase: it is rejected (as theta_nan)
-    # and counted under samples_without_phase too, so no-phase samples are not added here
-    expected = sum(w.bad_delta().values()) + w.relay_delta("natural_duplicates")
-    return seen, expected, nophase
-
-
-def fault_bad_encoder_input(cell: Cell, scale: int = 1) -> list[FaultResult]:
-    """Bursts of NaN / Inf / out-of-range y, duplicate and out-of-order stamps: all rejected, none learned."""
-    h = cell.h
-    r = FaultResult("bad encoder input (NaN/Inf/range y, dup/old stamps)")
-    t_start = time.monotonic()
-    d0 = h.diag()
-    rms_before = [h.mon.metrics[-1][1]["e_rms_nm"]] if h.mon.metrics else []
-    learned0 = _learned(d0)
-    w = _Window(cell)
-    h.relay.inject(*bad_encoder_plan(scale))
-    done = h.run_until(lambda: h.relay.idle, 60.0)
-    r.check("all bad inputs sent", done)
-    h.run_for(0.2)
-    d1 = h.diag()
-    bad = w.bad_delta()
-    r.bad_inputs = sum(bad.values())
-    seen, expected, nophase = _expect_rejected(w, d0, d1)
-    r.kept.update(bad_sent=bad, rejected_delta=seen, natural_duplicates=w.relay_delta("natural_duplicates"),
-                  samples_without_phase=nophase)
-    r.check("every bad input rejected and counted", seen == expected, f"rejected {seen}, expected {expected}")
-    def by(reason: str) -> int:
-        return int(dval(d1, f"rejected.{reason}", 0) - dval(d0, f"rejected.{reason}", 0))
-    for reason in ("y_nan", "y_inf", "y_range"):
-        r.check(f"rejected.{reason} counted", by(reason) == bad.get(reason, 0),
-                f"{by(reason)} vs {bad.get(reason, 0)} sent")
-    back = by("stamp_backwards") + by("theta_nan")
-    r.check("rejected.stamp_backwards counted (or without phase)", back == bad.get("stamp_backwards", 0)
-            and nophase <= bad.get("stamp_backwards", 0), f"{back} vs {bad.get('stamp_backwards', 0)} sent")
-    dup = int(dval(d1, "rejected.stamp_duplicate", 0) - dval(d0, "rejected.stamp_duplicate", 0))
-    r.check("rejected.stamp_duplicate counted",
-            dup == bad.get("stamp_duplicate", 0) + w.relay_delta("natural_duplicates"), f"{dup}")
-    r.check("no fault latched", d1 is not None and d1.get("state") == "OK"
-            and dval(d1, "faults") == dval(d0, "faults"), f"state {d1 and d1.get('state')}")
-    r.check("reported on /diagnostics (WARN, rejected count)", _level(d1) >= WARN_LEVEL
-            and "rejected" in (d1 or {}).get("_message", ""), (d1 or {}).get("_message", ""))
-    # learning goes on, and from good samples only: the iterations after the one that saw the bursts still track
-    t_after = time.monotonic()
-    rms = _rms_after(h, t_after, skip=1, take=2, timeout=25.0)
-    d2 = h.diag()
-    r.kept.update(e_rms_before_nm=rms_before, e_rms_after_nm=[round(x, 2) for x in rms],
-                  learned_before=learned0, learned_after=_learned(d2))
-    r.check("learning continued", _learned(d2) > learned0)
-    limit = 2.0 * (rms_before[0] if rms_before else 30.0) + 10.0
-    r.check("tracking still small after the bursts", len(rms) == 2 and max(rms) <= limit,
-            f"e_rms {rms} nm vs limit {limit:.1f}")
-    w.output_checks(r)
-    r.seconds = time.monotonic() - t_start
-    r.details = (f"{r.bad_inputs} bad samples, {seen} rejected (+{w.relay_delta('natural_duplicates')} re-sent "
-                 f"by the simulator), no fault; e_rms {rms_before} -> {[round(x, 1) for x in rms]} nm. "
-                 + r.details)
-    return [r.finish()]
-
-
-SPINDLE_CORRUPTIONS: tuple[tuple[str, float], ...] = (
-    ("theta", -1.0), ("theta", 7.0), ("theta", 1e9), ("omega", -4 * math.pi), ("omega", 1e6),
-    ("theta", math.nan), ("theta", math.inf), ("omega", math.nan), ("omega", math.inf))
-
-
-def fault_corrupt_spindle(cell: Cell, run: int = 3, gap: int = 60,
-                          corruptions: Iterable[tuple[str, float]] = SPINDLE_CORRUPTIONS) -> list[FaultResult]:
-    """Spindle phase messages with theta / omega NaN, Inf, negative, > 2 pi, huge: every sample rejected."""
-    h = cell.h
-    r = FaultResult("corrupt spindle phase (theta/omega NaN/Inf/neg/>2pi/huge)")
-    t_start = time.monotonic()
-    d0 = h.diag()
-    w = _Window(cell)
-    plan = []
-    for fld, value in corruptions:
-        plan += [Action(fld, run, value), Action("pass", gap)]
-    h.relay.inject_spindle(*plan)
-    done = h.run_until(lambda: h.relay.idle or not cell.ctl.alive(), 60.0)
-    h.run_for(0.3)
-    alive = cell.ctl.alive()
-    r.check("all corrupt messages sent", done)
-    d1 = h.diag() if alive else None
-    bad = w.bad_delta()
-    r.bad_inputs = sum(bad.values())
-    msgs = w.cell.h.relay.bad_spindle_msgs
-    if not alive:
-        r.check("controller survives corrupt phase messages", False,
-                f"controller exited with {cell.ctl.returncode()}: {_tail(cell.ctl.log(), 240)}")
-    else:
-        seen, expected, nophase = _expect_rejected(w, d0, d1)
-        r.kept.update(rejected_delta=seen, expected=expected)
-        # which phase message a sample is extrapolated from depends on arrival order at the edges of a run
-        tol = 2 * len(plan)
-        r.check("every sample of a bad phase message rejected", abs(seen - expected) <= tol,
-                f"rejected {seen}, expected {expected} +- {tol}")
-        r.check("no fault latched", d1 is not None and d1.get("state") == "OK")
-    r.kept.update(bad_phase_samples=bad.get("spindle_phase", 0), corrupt_messages=msgs)
-    w.output_checks(r)
-    r.seconds = time.monotonic() - t_start
-    r.details = f"{msgs} corrupt phase messages -> {r.bad_inputs} bad samples. " + r.details
-    return [r.finish()]
-
-
-def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple[str, ...],
-                          saved0: bytes | None = None, fw: FileWatch | None = None) -> str:
-    """ERROR with a reason, the output at the safe voltage, latched, learning frozen, then ~/reset_fault."""
-    h = cell.h
-    d1 = h.diag(timeout=5.0, pred=lambda d: _level(d) == ERROR_LEVEL)
-    r.check("ERROR on /diagnostics", d1 is not None, f"{h.last_diag()}")
-    reason = (d1 or {}).get("fault_reason", "")
-    r.check(f"fault reason names it ({' / '.join(words)})", any(w in reason for w in words), reason)
-    # latched: still ERROR after more good samples, learning frozen, the output held at the safe voltage
-    h.wait_revolutions(1, 10.0)
-    h.run_for(0.3)
-    d2 = h.diag()
-    r.check("stays latched while samples flow again", d2 is not None and _level(d2) == ERROR_LEVEL
-            and d2.get("state") == "FAULT", f"{d2 and d2.get('state')}")
-    r.check("learning and eta_hat frozen while faulted", _learned(d2) == learned0
-            and (d2 or {}).get("learning") == "False", f"learned {learned0} -> {_learned(d2)}")
-    tail = list(h.mon.u[-200:])
-    r.check("output ramped to the safe voltage and held there", len(tail) == 200
-            and all(u == SAFE_VOLTAGE for u in tail), f"last outputs {tail[-3:]}")
-    if fw is not None:
-        fw.poll()
-        r.check("saved learning unchanged by the fault", fw.data == saved0)
-    i_reset = len(h.mon.u)
-    res = h.trigger("controller/reset_fault")
-    r.check("~/reset_fault clears it", res.success, res.message)
-    d3 = h.diag(pred=lambda d: d.get("state") != "FAULT")
-    r.check("state OK after the reset", d3 is not None and d3.get("state") == "OK", f"{d3 and d3.get('state')}")
-    h.wait_revolutions(3, 20.0)
-    d4 = h.diag()
-    r.check("learning resumes after the reset", _learned(d4) > learned0, f"{learned0} -> {_learned(d4)}")
-    r.check("control resumes (the output leaves the safe voltage)",
-            any(u != SAFE_VOLTAGE for u in h.mon.u[i_reset:]))
-    r.kept.update(fault_reason=reason, learned_before=learned0, learned_while_faulted=_learned(d2),
-                  learned_after_reset=_learned(d4))
-    return reason
-
-
-def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> list[FaultResult]:
-    """Samples lost on the way (the DAC holds the last command): short drop survived, long drop latched.
-
-    In lockstep the relay answers each dropped sample itself with the last command, as the
-    free-running simulator's DAC holds it, so the simulator goes on and the controller sees
-    the stamp gap; in free-running mode the samples are just not forwarded.
+    A watchdog fault latched while the cell starts up (a wall-clock watchdog of 50 ms on a busy
+    host: discovery, first messages) is reset, as an operator would, at most ``resets`` times;
+    the reasons are kept in ``cell.notes``.
     """
     h = cell.h
-    kind = "drop_hold" if cell.mode == "lockstep" else "drop"
-    ts = cell.sample_time
-    out = []
-    timeout_samples = int(round(WATCHDOG_TIMEOUT / ts))
-    r = FaultResult(f"dropped samples, short ({short} samples < {timeout_samples})")
-    t0 = time.monotonic()
-    d0 = h.diag()
-    w = _Window(cell)
-    h.relay.inject(Action(kind, short))
-    h.run_until(lambda: h.relay.idle, 10.0)
-    h.run_for(0.3)
-    d1 = h.diag()
-    r.kept.update(dropped=w.relay_delta("dropped"), state=(d1 or {}).get("state"))
-    r.check("samples dropped", w.relay_delta("dropped") == short, f"{w.relay_delta('dropped')}")
-    r.check("no fault for a short drop", d1 is not None and d1.get("state") == "OK"
-            and dval(d1, "faults") == dval(d0, "faults"), f"{(d1 or {}).get('fault_reason')}")
-    w.output_checks(r)
-    r.seconds = time.monotonic() - t0
-    r.details = f"{short} samples ({short * ts * 1e3:.0f} ms) lost, no fault. " + r.details
-    out.append(r.finish())
-
-    r = FaultResult(f"dropped samples, long ({long} samples > {timeout_samples})")
-    t0 = time.monotonic()
-    d0 = h.diag()
-    learned0 = _learned(d0)
-    w = _Window(cell)
-    h.relay.inject(Action(kind, long))
-    h.run_until(lambda: h.relay.idle, 20.0)
-    r.check("samples dropped", w.relay_delta("dropped") == long, f"{w.relay_delta('dropped')}")
-    reason = _latched_fault_checks(cell, r, learned0, ("missing", "stale"))
-    w.output_checks(r)
-    r.seconds = time.monotonic() - t0
-    r.details = f"{long} samples lost: latched '{reason[:50]}', ramped to {SAFE_VOLTAGE} V, reset. " + r.details
-    out.append(r.finish())
-    return out
+    t_end = time.monotonic() + timeout
+    while True:
+        ok = h.run_until(lambda: (len(h.mon.metrics) >= iterations and _learned(h.last_diag()) >= iterations - 1)
+                         or _state(h.last_diag()) == "FAULT", max(t_end - time.monotonic(), 0.0))
+        d = h.last_diag()
+        if ok and _state(d) == "FAULT" and resets > 0:
+            resets -= 1
+            cell.notes.append(f"start-up fault reset: {d.get('fault_reason')}")
+            h.trigger("controller/reset_fault")
+            h.diag(pred=lambda d: _state(d) != "FAULT")
+            continue
+        break
+    if not (len(h.mon.metrics) >= iterations and _learned(h.last_diag()) >= iterations - 1):
+        raise RuntimeError(f"warm-up: {len(h.mon.metrics)} iterations measured, learned "
+                           f"{_learned(h.last_diag())}, state {_state(h.last_diag())}")
 
 
-def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 0.6) -> list[FaultResult]:
-    """The encoder stream stops (wall-clock watchdog): a short pause survived, a long one latched and ramped."""
+def settle(h: Harness, fraction: float = 0.3, max_revs: int = 6) -> float:
+    """Wait (at most max_revs iterations) until the last iteration tracks well; its e_rms (nm)."""
+    limit = fraction * _unlearned_rms(h)
+    h.run_until(lambda: bool(h.mon.metrics) and h.mon.metrics[-1][1]["e_rms_nm"] < limit, h.revs(max_revs))
+    return h.mon.metrics[-1][1]["e_rms_nm"] if h.mon.metrics else math.inf
+
+
+# -- faults while running ------------------------------------------------------------------------------------
+def fault_parameter_out_of_range(cell: Cell, name: str = "smc.k_n", value: float = -5.0) -> list[FaultResult]:
+    """A live parameter set out of range while running: refused naming the parameter; the run goes on."""
     h = cell.h
-    out = []
-    r = FaultResult(f"encoder samples stop, short ({short_s * 1e3:.0f} ms < {WATCHDOG_TIMEOUT * 1e3:.0f} ms)")
+    r = FaultResult(f"parameter out of range while running ({name} := {value:g})")
     t0 = time.monotonic()
     d0 = h.diag()
     w = _Window(cell)
-    h.relay.drop_for(short_s)
-    h.run_until(lambda: h.relay.idle, 5.0)
-    h.run_for(0.3)
-    d1 = h.diag()
-    r.check("samples stopped", w.relay_delta("dropped") > 0, f"{w.relay_delta('dropped')}")
-    r.check("no fault for a short stop", d1 is not None and d1.get("state") == "OK"
-            and dval(d1, "faults") == dval(d0, "faults"), f"{(d1 or {}).get('fault_reason')}")
-    w.output_checks(r)
-    r.seconds = time.monotonic() - t0
-    r.details = f"stream paused {short_s * 1e3:.0f} ms, no fault. " + r.details
-    out.append(r.finish())
-
-    r = FaultResult(f"encoder samples stop, long ({long_s:.1f} s)")
-    t0 = time.monotonic()
-    d0 = h.diag()
-    learned0 = _learned(d0)
-    w = _Window(cell)
+    before = h.get_parameter("controller", name)
+    res = h.set_parameter("controller", name, value)
+    r.check("refused", not res.successful, res.reason)
+    r.check("reason names the parameter and its allowed range", name in res.reason
+            and ("allowed" in res.reason or ("Min" in res.reason and "Max" in res.reason)), res.reason)
+    after = h.get_parameter("controller", name)
+    r.check("value unchanged", after == before, f"{before} -> {after}")
+    fixed = h.set_parameter("controller", "model.b", 20.0)
+    r.check("a start-up parameter is refused too", not fixed.successful and "model.b" in fixed.reason, fixed.reason)
     n0 = len(h.mon.u)
-    u_before = h.mon.u[-1] if len(h.mon.u) else math.nan
-    h.relay.drop_for(long_s)
-    h.run_until(lambda: h.relay.idle, long_s + 5.0)
-    during = list(h.mon.u[n0:])
-    # while no sample comes, the controller's own tick ramps the output down at the slew rate
-    r.check("output ramped during the stop (published without samples)", bool(during)
-            and during[-1] == SAFE_VOLTAGE, f"{len(during)} outputs during the stop, last {during[-1:]}")
-    r.kept.update(outputs_while_stopped=len(during), u_before_V=round(u_before, 4))
-    reason = _latched_fault_checks(cell, r, learned0, ("stale",))
+    rms = _rms_after(h, time.monotonic(), skip=0, take=1)
+    d1 = h.diag()
+    r.check("the run continues unaffected", len(h.mon.u) - n0 > 1000 and _state(d1) == "OK"
+            and dval(d1, "faults") == dval(d0, "faults") and bool(rms) and rms[0] < 0.5 * _unlearned_rms(h),
+            f"state {_state(d1)}, e_rms {rms}")
+    r.kept.update(reason=res.reason, value_after=after, e_rms_next_nm=[round(x, 2) for x in rms])
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
-    r.details = (f"no sample for {long_s:.1f} s: latched '{reason[:44]}', {len(during)} ramp outputs "
-                 f"{u_before:.2f} -> {SAFE_VOLTAGE} V, reset. " + r.details)
-    out.append(r.finish())
-    return out
-
-
-def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: int = 2) -> list[FaultResult]:
-    """SIGSTOP the supervisor (>= stall_s and >= min_boundaries spindle indexes), then SIGCONT."""
-    h = cell.h
-    r = FaultResult(f"stalled supervisor (SIGSTOP >= {stall_s:.0f} s)")
-    t0 = time.monotonic()
-    sup = cell["supervisor"]
-    d0 = h.diag()
-    learned0 = _learned(d0)
-    w = _Window(cell)
-    n_out0 = len(h.mon.u)
-    sup.signal(signal.SIGSTOP)
-    t_stop = time.monotonic()
-    rev0 = h.relay.revolutions
-    h.run_until(lambda: time.monotonic() - t_stop >= stall_s and h.relay.revolutions >= rev0 + min_boundaries,
-                stall_s + 20.0)
-    d1 = h.diag()
-    learned_stall = _learned(d1)
-    outputs_during = len(h.mon.u) - n_out0
-    sup.signal(signal.SIGCONT)
-    t_cont = time.monotonic()
-    revs = h.relay.revolutions - rev0
-    r.check("controller kept controlling during the stall", outputs_during > 1000, f"{outputs_during} outputs")
-    # the announcement of the last boundary before the stall may still arm one update
-    r.check("learning stopped while no boundary was announced", learned_stall - learned0 <= 1,
-            f"learned {learned0} -> {learned_stall} over {revs} revolutions")
-    h.wait_revolutions(3, 20.0)
-    d2 = h.diag()
-    r.check("learning resumed after SIGCONT", _learned(d2) > learned_stall, f"{learned_stall} -> {_learned(d2)}")
-    r.check("metrics continue", len(h.metrics_after(t_cont)) >= 1)
-    r.check("no fault latched", d2 is not None and d2.get("state") == "OK")
-    r.kept.update(stalled_s=round(t_cont - t_stop, 2), revolutions_stalled=revs, learned_before=learned0,
-                  learned_during_stall=learned_stall, learned_after=_learned(d2))
-    w.output_checks(r, ("controller", "simulator", "supervisor"))
-    r.seconds = time.monotonic() - t0
-    r.details = (f"stalled {t_cont - t_stop:.1f} s ({revs} revolutions): learned {learned0} -> {learned_stall} "
-                 f"(stall) -> {_learned(d2)} (after). " + r.details)
-    return [r.finish()]
-
-
-def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2, resume_revolutions: int = 4) -> list[FaultResult]:
-    """SIGKILL the supervisor, run without it, restart it: learning stops, then resumes."""
-    h = cell.h
-    r = FaultResult("killed supervisor (SIGKILL, restart)")
-    t0 = time.monotonic()
-    sup = cell["supervisor"]
-    d0 = h.diag()
-    learned0 = _learned(d0)
-    w = _Window(cell)
-    n_out0 = len(h.mon.u)
-    code = sup.kill9()
-    r.check("supervisor killed", code == -signal.SIGKILL, f"exit {code}")
-    h.wait_revolutions(down_boundaries, 20.0)
-    d1 = h.diag()
-    learned_down = _learned(d1)
-    r.check("controller kept controlling without the supervisor", len(h.mon.u) - n_out0 > 1000)
-    r.check("learning stopped without the supervisor", learned_down - learned0 <= 1,
-            f"{learned0} -> {learned_down}")
-    t_restart = time.monotonic()
-    sup.start()
-    h.run_until(lambda: len(h.metrics_after(t_restart)) >= 1, 30.0)
-    r.check("metrics continue after the restart", len(h.metrics_after(t_restart)) >= 1)
-    h.wait_revolutions(resume_revolutions, 30.0)
-    d2 = h.diag()
-    r.check("learning resumes once the restarted supervisor announces boundaries", _learned(d2) > learned_down,
-            f"learned {learned_down} -> {_learned(d2)} over {resume_revolutions} revolutions after the restart "
-            f"(its announcements start again at iteration 0)")
-    r.check("no fault latched", d2 is not None and d2.get("state") == "OK")
-    r.kept.update(learned_before=learned0, learned_without_supervisor=learned_down, learned_after=_learned(d2),
-                  metrics_after_restart=len(h.metrics_after(t_restart)))
-    w.output_checks(r, ("controller", "simulator", "supervisor"))
-    r.seconds = time.monotonic() - t0
-    r.details = f"learned {learned0} -> {learned_down} (down) -> {_learned(d2)} (restarted). " + r.details
+    r.details = f"refused: '{res.reason[:70]}'; value stays {after}"
     return [r.finish()]
 
 
@@ -1155,7 +939,6 @@ class FileWatch:
         self.path = Path(path)
         self.checks = 0
         self.corrupt = 0
-        self.missing = 0
         self.errors: list[str] = []
         self.data: bytes | None = None
         self.state: persistence.LearnedState | None = None
@@ -1167,7 +950,6 @@ class FileWatch:
         try:
             data = self.path.read_bytes()
         except FileNotFoundError:
-            self.missing += 1
             return
         self.checks += 1
         if data == self.data:
@@ -1187,79 +969,6 @@ class FileWatch:
         self._h.remove_poller(self._poller)
 
 
-def fault_killed_controller(cell: Cell, down_s: float = 1.0) -> list[FaultResult]:
-    """SIGKILL the controller just after a save, restart it: it resumes from the file; never a corrupt file."""
-    h = cell.h
-    r = FaultResult("killed controller (SIGKILL, restart, persistence)")
-    t0 = time.monotonic()
-    path = cell.persistence_path
-    if not path:
-        raise ValueError("fault_killed_controller needs a cell with persistence_path")
-    fw = FileWatch(h, path)
-    h.run_until(lambda: fw.state is not None, 20.0)
-    r.check("learned signal saved before the kill", fw.state is not None)
-    w = _Window(cell)
-    killed: dict[str, Any] = {}
-    it0 = fw.state.iterations if fw.state else -1
-
-    def kill_on_save(st: persistence.LearnedState) -> None:
-        if not killed and st.iterations > it0:
-            killed["code"] = cell.ctl.kill9()          # right after the boundary's save: nothing unsaved
-            killed["iterations"] = st.iterations
-            killed["data"] = fw.data
-            killed["t"] = time.monotonic()
-            h.mon.restart_pending = True
-    fw.on_change = kill_on_save
-    h.run_until(lambda: bool(killed), 30.0)
-    fw.on_change = None
-    r.check("controller killed (SIGKILL) after a save", killed.get("code") == -signal.SIGKILL, f"{killed}")
-    before = killed.get("iterations", -1)
-    d_last = h.last_diag()
-    learned_diag = _learned(d_last)
-    r.check("diagnostics agree with the file", learned_diag <= before, f"diag {learned_diag}, file {before}")
-    h.run_for(down_s)
-    try:
-        after_kill = persistence.load(path, _fingerprint())
-        ok = after_kill.iterations == before and Path(path).read_bytes() == killed.get("data")
-    except (persistence.PersistenceError, OSError) as exc:
-        ok, after_kill = False, None
-        r.details += f" load after kill: {exc};"
-    r.check("file intact after the kill (loads, unchanged)", ok)
-    cell.restart_controller()
-    d1 = h.diag(timeout=5.0, pred=lambda d: "resumed" in d.get("persistence", "")
-                or "refused" in d.get("persistence", "") or d.get("persistence", "") == "")
-    note = (d1 or {}).get("persistence", "")
-    m = re.search(r"resumed (\d+) learned iterations", note)
-    loaded = int(m.group(1)) if m else 0
-    r.iterations_lost = before - loaded if before >= 0 else None
-    r.check("restarted controller resumed from the last saved iteration", loaded == before and loaded > 0,
-            f"saved {before}, loaded {loaded}: {note!r}")
-    r.check("learned_iterations on /diagnostics continues from it", _learned(d1) >= before,
-            f"{_learned(d1)}")
-    # the next iterations track with the learned signal (not from scratch), and saves go on
-    t_restart = time.monotonic()
-    rms = _rms_after(h, t_restart, skip=1, take=1, timeout=20.0)
-    h.run_until(lambda: fw.state is not None and fw.state.iterations > before, 15.0)
-    r.check("saving resumes after the restart", fw.state is not None and fw.state.iterations > before,
-            f"{fw.state.iterations if fw.state else None}")
-    first = h.mon.metrics[0][1]["e_rms_nm"] if h.mon.metrics else math.inf
-    r.check("tracking after the restart uses the learned signal", bool(rms) and rms[0] < 0.5 * first,
-            f"e_rms {rms} nm after restart vs {first:.1f} nm unlearned")
-    fw.close()
-    r.check("file loadable at every check", fw.corrupt == 0 and fw.checks > 10,
-            f"{fw.corrupt} corrupt of {fw.checks}: {fw.errors}")
-    steps = h.mon.restart_steps[-1:] if h.mon.restart_steps else []
-    r.kept.update(saved_iterations_at_kill=before, loaded_at_restart=loaded, file_checks=fw.checks,
-                  file_corrupt=fw.corrupt, e_rms_after_restart_nm=rms, unlearned_e_rms_nm=round(first, 2),
-                  step_at_restart_V=round(steps[0], 4) if steps else None)
-    w.output_checks(r)
-    r.seconds = time.monotonic() - t0
-    r.details = (f"killed after save {before}, restart loaded {loaded} (lost {r.iterations_lost}); file ok at "
-                 f"{fw.checks} checks; first step of the new controller {steps[0] if steps else 0:.3f} V. "
-                 + r.details)
-    return [r.finish()]
-
-
 def _fingerprint() -> dict:
     from . import params as P
     from .controller import Controller
@@ -1267,150 +976,502 @@ def _fingerprint() -> dict:
     return persistence.fingerprint(p, Controller(p).path.fingerprint)
 
 
+def fault_killed_controller(cell: Cell, down_s: float = 1.0) -> list[FaultResult]:
+    """SIGKILL the controller just after a save, restart it: it resumes from the file; the file is never corrupt."""
+    h = cell.h
+    r = FaultResult("killed controller (SIGKILL mid-run, restart, persistence)")
+    t0 = time.monotonic()
+    path = cell.persistence_path
+    if not path:
+        raise ValueError("fault_killed_controller needs a cell with persistence_path")
+    fw = FileWatch(h, path)
+    h.run_until(lambda: fw.state is not None, h.revs(2))
+    r.check("learned signal saved before the kill", fw.state is not None)
+    w = _Window(cell)
+    killed: dict[str, Any] = {}
+    it0 = fw.state.iterations if fw.state else -1
+
+    def kill_on_save(st: persistence.LearnedState) -> None:
+        if not killed and st.iterations > it0:
+            h.mon.restart_pending = True
+            killed["code"] = cell.ctl.kill9()         # right after a boundary's save: nothing learned is unsaved
+            killed["iterations"] = st.iterations
+            killed["data"] = fw.data
+    fw.on_change = kill_on_save
+    h.run_until(lambda: bool(killed), h.revs(2))
+    fw.on_change = None
+    before = killed.get("iterations", -1)
+    r.check("controller killed (SIGKILL) mid-run", killed.get("code") == -signal.SIGKILL, f"{killed.get('code')}")
+    learned_diag = _learned(h.last_diag())
+    r.check("the file holds all that was learned", 0 <= learned_diag <= before,
+            f"diagnostics {learned_diag}, file {before}")
+    h.run_for(down_s)
+    try:
+        st = persistence.load(path, _fingerprint())
+        intact = st.iterations == before and Path(path).read_bytes() == killed.get("data")
+    except (persistence.PersistenceError, OSError) as exc:
+        intact = False
+        r.notes["file intact after the kill"] = str(exc)
+    r.check("file intact after the kill (loads, unchanged)", intact)
+    cell.restart_controller()
+    d1 = h.diag(timeout=6.0, pred=lambda d: bool(d.get("persistence")) or dval(d, "samples") > 0)
+    note = (d1 or {}).get("persistence", "")
+    m = re.search(r"resumed (\d+) learned iterations", note)
+    loaded = int(m.group(1)) if m else 0
+    r.iterations_lost = before - loaded if before >= 0 else None
+    r.check("restarted controller resumed from the last saved iteration", loaded == before > 0,
+            f"saved {before}, loaded {loaded}: {note!r}")
+    r.check("learned_iterations continues from it", _learned(d1) >= before, f"{_learned(d1)}")
+    t_restart = time.monotonic()
+    rms = _rms_after(h, t_restart, skip=1, take=1)
+    h.run_until(lambda: fw.state is not None and fw.state.iterations > before, h.revs(2))
+    r.check("saving resumes after the restart", fw.state is not None and fw.state.iterations > before,
+            f"{fw.state.iterations if fw.state else None}")
+    first = _unlearned_rms(h)
+    r.check("the next iterations track with the kept learned signal", bool(rms) and rms[0] < 0.5 * first,
+            f"e_rms {rms} nm after the restart vs {first:.1f} nm unlearned")
+    fw.close()
+    r.check("file loadable at every check", fw.corrupt == 0 and fw.checks > 10,
+            f"{fw.corrupt} corrupt of {fw.checks}: {fw.errors}")
+    step = h.mon.restart_steps[-1] if h.mon.restart_steps else None
+    r.kept.update(saved_iterations_at_kill=before, loaded_at_restart=loaded, file_checks=fw.checks,
+                  file_corrupt=fw.corrupt, e_rms_after_restart_nm=[round(x, 2) for x in rms],
+                  unlearned_e_rms_nm=round(first, 2),
+                  first_step_of_restarted_controller_V=round(step, 4) if step is not None else None)
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = (f"killed after save of iteration {before}, restart loaded {loaded} (lost {r.iterations_lost}); "
+                 f"file loadable at all {fw.checks} checks; e_rms after restart {[round(x, 1) for x in rms]} nm "
+                 f"(unlearned {first:.0f})")
+    return [r.finish()]
+
+
+def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple[str, ...],
+                          fw: FileWatch | None = None, saved0: bytes | None = None,
+                          before_reset: Callable[[], None] | None = None) -> str:
+    """ERROR naming the fault; latched; learning frozen; output at the safe voltage; ~/reset_fault; resumes."""
+    h = cell.h
+    d1 = h.diag(timeout=6.0, pred=lambda d: _level(d) == ERROR_LEVEL)
+    reason = (d1 or {}).get("fault_reason", "")
+    r.check("ERROR on /diagnostics naming the fault", d1 is not None and any(wd in reason for wd in words),
+            f"{reason or _state(h.last_diag())}")
+    if before_reset is not None:
+        before_reset()
+    h.wait_revolutions(1)                      # good samples flow again: the fault stays latched
+    d2 = h.diag()
+    r.check("stays latched (ERROR) until reset", _level(d2) == ERROR_LEVEL and _state(d2) == "FAULT",
+            f"{_state(d2)}")
+    r.check("learning and eta_hat frozen while faulted", _learned(d2) == learned0
+            and (d2 or {}).get("learning") == "False", f"learned {learned0} -> {_learned(d2)}")
+    tail = list(h.mon.u[-200:])
+    r.check("output ramped to the safe voltage and held there", len(tail) == 200
+            and all(u == SAFE_VOLTAGE for u in tail), f"last outputs {tail[-3:]}")
+    if fw is not None:
+        fw.poll()
+        r.check("saved learning unchanged while faulted", fw.data == saved0)
+    i_reset = len(h.mon.u)
+    res = h.trigger("controller/reset_fault")
+    r.check("~/reset_fault clears it", res.success, res.message)
+    d3 = h.diag(pred=lambda d: _state(d) != "FAULT")
+    r.check("state OK after the reset", _state(d3) == "OK", f"{_state(d3)}")
+    # learning resumes after the first boundary (the restart transient is not learned)
+    h.run_until(lambda: _learned(h.last_diag()) > learned0, h.revs(3))
+    d4 = h.last_diag()
+    r.check("learning resumes after the reset", _learned(d4) > learned0, f"{learned0} -> {_learned(d4)}")
+    r.check("control resumes (the output leaves the safe voltage)",
+            any(u != SAFE_VOLTAGE for u in h.mon.u[i_reset:]))
+    r.kept.update(fault_reason=reason, learned_before=learned0, learned_while_faulted=_learned(d2),
+                  learned_after_reset=_learned(d4))
+    return reason
+
+
 def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
     """spindle.rpm := 0 on the simulator: latched fault, safe voltage, learning frozen; rpm 120 + reset: resumes."""
     h = cell.h
-    r = FaultResult("spindle stop (spindle.rpm := 0, then 120)")
+    r = FaultResult("spindle stop (spindle.rpm := 0, later 120)")
     t0 = time.monotonic()
-    d0 = h.diag()
-    learned0 = _learned(d0)
+    learned0 = _learned(h.diag())
     fw = FileWatch(h, cell.persistence_path) if cell.persistence_path else None
     if fw is not None:
         fw.poll()
     saved0 = fw.data if fw else None
     w = _Window(cell)
     res = h.set_parameter("simulator", "spindle.rpm", 0.0)
-    r.check("spindle stopped (parameter accepted)", res.successful, res.reason)
-    d1 = h.diag(timeout=8.0, pred=lambda d: _level(d) == ERROR_LEVEL)
-    r.check("ERROR on /diagnostics: spindle stopped", d1 is not None
-            and "spindle stopped" in d1.get("fault_reason", ""), f"{h.last_diag()}")
-    h.run_for(0.3)
-    tail = list(h.mon.u[-200:])
-    r.check("output at the safe voltage while stopped", all(u == SAFE_VOLTAGE for u in tail), f"last {tail[-3:]}")
-    res = h.set_parameter("simulator", "spindle.rpm", 120.0)
-    r.check("spindle restarted", res.successful, res.reason)
-    reason = _latched_fault_checks(cell, r, learned0, ("spindle stopped",), saved0, fw)
-    t_reset = time.monotonic()
-    rms = _rms_after(h, t_reset, skip=0, take=1, timeout=25.0)
-    first = h.mon.metrics[0][1]["e_rms_nm"] if h.mon.metrics else math.inf
-    r.check("tracking with the kept learned signal", bool(rms) and rms[-1] < 0.5 * first,
+    r.check("spindle stopped (SetParameters accepted)", res.successful, res.reason)
+
+    def restart_spindle() -> None:
+        h.run_for(0.3)
+        tail = list(h.mon.u[-200:])
+        r.check("output at the safe voltage while the spindle stands", all(u == SAFE_VOLTAGE for u in tail),
+                f"last {tail[-3:]}")
+        res2 = h.set_parameter("simulator", "spindle.rpm", 120.0)
+        r.check("spindle restarted", res2.successful, res2.reason)
+    reason = _latched_fault_checks(cell, r, learned0, ("spindle stopped",), fw, saved0, restart_spindle)
+    rms = _rms_after(h, time.monotonic(), skip=0, take=1)
+    first = _unlearned_rms(h)
+    r.check("tracking with the kept learned signal after the reset", bool(rms) and rms[-1] < 0.5 * first,
             f"e_rms {rms} vs unlearned {first:.1f} nm")
     if fw is not None:
         fw.close()
     r.kept.update(e_rms_after_reset_nm=[round(x, 2) for x in rms])
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
-    r.details = f"latched '{reason[:40]}', safe voltage held, learned kept at {learned0}, reset. " + r.details
+    r.details = (f"latched '{reason[:38]}', {SAFE_VOLTAGE} V held, learning frozen at {learned0} "
+                 f"(file unchanged), reset: e_rms {[round(x, 1) for x in rms]} nm")
     return [r.finish()]
 
 
-def fault_parameter_out_of_range(cell: Cell, name: str = "smc.k_n", value: float = -5.0) -> list[FaultResult]:
-    """A live parameter set out of range while running: refused naming the parameter; the run goes on."""
+def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> list[FaultResult]:
+    """Samples lost on the way while the DAC holds the last command: a short loss survived, a long one latched.
+
+    In lockstep the relay answers each dropped sample itself with the last command (as the
+    free-running simulator's DAC holds it), so the simulator goes on and the controller sees
+    the stamp gap; in free-running mode the samples are just not forwarded.
+    """
     h = cell.h
-    r = FaultResult(f"parameter out of range while running ({name} := {value:g})")
+    kind = "drop_hold" if cell.mode == "lockstep" else "drop"
+    ts = cell.sample_time
+    limit = int(round(WATCHDOG_TIMEOUT / ts))
+    out = []
+    r = FaultResult(f"dropped samples, short ({short} < {limit} samples)")
     t0 = time.monotonic()
     d0 = h.diag()
     w = _Window(cell)
-    before = h.get_parameter("controller", name)
-    res = h.set_parameter("controller", name, value)
-    r.check("refused", not res.successful, res.reason)
-    r.check("reason names the parameter and the allowed range", name in res.reason and "allowed" in res.reason,
-            res.reason)
-    after = h.get_parameter("controller", name)
-    r.check("value unchanged", after == before, f"{before} -> {after}")
-    fixed = h.set_parameter("controller", "model.b", 20.0)
-    r.check("a start-up-only parameter is refused too", not fixed.successful and "model.b" in fixed.reason,
-            fixed.reason)
-    n0 = len(h.mon.u)
-    t_set = time.monotonic()
-    rms = _rms_after(h, t_set, skip=1, take=1, timeout=15.0)
+    h.relay.inject(Action(kind, short))
+    h.run_until(lambda: h.relay.idle, 10.0)
+    h.run_for(0.2)
     d1 = h.diag()
-    r.check("run continues unaffected", len(h.mon.u) - n0 > 1000 and d1 is not None and d1.get("state") == "OK"
-            and dval(d1, "faults") == dval(d0, "faults"))
-    r.kept.update(reason=res.reason, value=after, e_rms_next_nm=rms)
+    r.check("samples dropped", w.relay_delta("dropped") == short, f"{w.relay_delta('dropped')}")
+    r.check("no fault for a short loss", _state(d1) == "OK" and dval(d1, "faults") == dval(d0, "faults"),
+            f"{(d1 or {}).get('fault_reason')}")
+    r.kept.update(dropped=w.relay_delta("dropped"), state=_state(d1))
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
-    r.details = f"refused: {res.reason[:90]}. " + r.details
+    r.details = f"{short} samples ({short * ts * 1e3:.0f} ms) lost: state {_state(d1)}"
+    out.append(r.finish())
+
+    r = FaultResult(f"dropped samples, long ({long} > {limit} samples)")
+    t0 = time.monotonic()
+    learned0 = _learned(h.diag())
+    w = _Window(cell)
+    h.relay.inject(Action(kind, long))
+    h.run_until(lambda: h.relay.idle, 30.0)
+    r.check("samples dropped", w.relay_delta("dropped") == long, f"{w.relay_delta('dropped')}")
+    reason = _latched_fault_checks(cell, r, learned0, ("missing", "stale"))
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = f"{long} samples lost: latched '{reason[:42]}', ramp to {SAFE_VOLTAGE} V, learning frozen, reset"
+    out.append(r.finish())
+    return out
+
+
+def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 0.6) -> list[FaultResult]:
+    """The encoder stream stops (wall-clock watchdog): a short pause survived, a long one latched and ramped."""
+    h = cell.h
+    out = []
+    r = FaultResult(f"encoder samples stop, short ({short_s * 1e3:.0f} ms < {WATCHDOG_TIMEOUT * 1e3:.0f} ms)")
+    t0 = time.monotonic()
+    d0 = h.diag()
+    w = _Window(cell)
+    h.relay.drop_for(short_s)
+    h.run_until(lambda: h.relay.idle, 5.0)
+    h.run_for(0.2)
+    d1 = h.diag()
+    r.check("samples stopped", w.relay_delta("dropped") > 0, f"{w.relay_delta('dropped')}")
+    r.check("no fault for a short stop", _state(d1) == "OK" and dval(d1, "faults") == dval(d0, "faults"),
+            f"{(d1 or {}).get('fault_reason')}")
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = f"stream paused {short_s * 1e3:.0f} ms: state {_state(d1)}"
+    out.append(r.finish())
+
+    r = FaultResult(f"encoder samples stop, long ({long_s:.1f} s > {WATCHDOG_TIMEOUT * 1e3:.0f} ms)")
+    t0 = time.monotonic()
+    learned0 = _learned(h.diag())
+    w = _Window(cell)
+    n0 = len(h.mon.u)
+    u_before = h.mon.u[-1] if len(h.mon.u) else math.nan
+    h.relay.drop_for(long_s)
+    h.run_until(lambda: h.relay.idle, long_s + 5.0)
+    during = list(h.mon.u[n0:])
+    # no sample comes: the controller's own timer trips the watchdog and ramps the output down at the slew rate
+    r.check("output ramped to the safe voltage while no sample came", bool(during) and during[-1] == SAFE_VOLTAGE,
+            f"{len(during)} outputs during the stop, last {during[-1:]}")
+    r.kept.update(outputs_while_stopped=len(during), u_before_V=round(u_before, 4))
+    reason = _latched_fault_checks(cell, r, learned0, ("stale",))
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = (f"no sample for {long_s:.1f} s: latched '{reason[:30]}', {len(during)} ramp outputs "
+                 f"{u_before:.2f} -> {SAFE_VOLTAGE} V without samples, reset")
+    out.append(r.finish())
+    return out
+
+
+def bad_encoder_plan() -> list[Action]:
+    """Bursts of NaN, +-Inf and out-of-range y, duplicated and out-of-order stamps: 1000 bad samples."""
+    plan = []
+    for kind, value, n in (("y", math.nan, 200), ("y", math.inf, 100), ("y", -math.inf, 100), ("y", 1.0, 100),
+                           ("y", -5e-3, 100), ("dup", 0.0, 200), ("backwards", 0.0, 200)):
+        plan += [Action(kind, n, value), Action("pass", 400)]
+    return plan
+
+
+def fault_bad_encoder_input(cell: Cell) -> list[FaultResult]:
+    """Bursts of bad encoder samples: all rejected and counted, no fault, nothing learned from them."""
+    h = cell.h
+    r = FaultResult("bad encoder input: NaN/Inf/out-of-range y, duplicate + old stamps")
+    t0 = time.monotonic()
+    rms_before = settle(h)
+    d0 = h.diag()
+    learned0 = _learned(d0)
+    w = _Window(cell)
+    h.relay.inject(*bad_encoder_plan())
+    r.check("all bad inputs sent", h.run_until(lambda: h.relay.idle, 60.0))
+    h.run_for(0.2)
+    d1 = h.diag()
+    bad = w.bad_delta()
+    r.bad_inputs = sum(bad.values())
+    natural = w.relay_delta("natural_duplicates")
+    seen = int(dval(d1, "rejected_inputs") - dval(d0, "rejected_inputs"))
+    nophase = int(dval(d1, "samples_without_phase") - dval(d0, "samples_without_phase"))
+    # (the simulator's own re-publications of an unanswered sample are duplicates too)
+    r.check("every bad input rejected and counted on /diagnostics", seen == r.bad_inputs + natural,
+            f"rejected {seen}, sent {r.bad_inputs} + {natural} re-published")
+
+    def by(reason: str) -> int:
+        return int(dval(d1, f"rejected.{reason}", 0) - dval(d0, f"rejected.{reason}", 0))
+    for reason in ("y_nan", "y_inf", "y_range"):
+        r.check(f"rejected.{reason} = sent", by(reason) == bad.get(reason, 0), f"{by(reason)} vs {bad.get(reason)}")
+    r.check("rejected.stamp_duplicate = sent", by("stamp_duplicate") == bad.get("stamp_duplicate", 0) + natural,
+            f"{by('stamp_duplicate')}")
+    # an out-of-order sample older than the newest phase message has no phase: rejected as theta_nan
+    back = by("stamp_backwards") + by("theta_nan")
+    r.check("rejected.stamp_backwards (+ without phase) = sent", back == bad.get("stamp_backwards", 0)
+            and nophase <= bad.get("stamp_backwards", 0), f"{back} (no phase {nophase})")
+    r.check("no fault latched", _state(d1) == "OK" and dval(d1, "faults") == dval(d0, "faults"), f"{_state(d1)}")
+    r.check("reported on /diagnostics (WARN: bad inputs rejected)", _level(d1) == WARN_LEVEL
+            and "rejected" in (d1 or {}).get("_message", ""), (d1 or {}).get("_message", ""))
+    # the iteration that saw the bursts is over after the first metrics; the next two must still track
+    rms = _rms_after(h, time.monotonic(), skip=1, take=2)
+    d2 = h.diag()
+    r.check("learning continued", _learned(d2) > learned0, f"{learned0} -> {_learned(d2)}")
+    limit = 2.0 * rms_before + 10.0
+    r.check(C_BURST_LEARNED, len(rms) == 2 and max(rms) <= limit, f"e_rms {[round(x, 1) for x in rms]} nm, "
+            f"before {rms_before:.1f}, limit {limit:.1f}")
+    r.kept.update(bad_sent=bad, rejected=seen, natural_duplicates=natural, e_rms_before_nm=round(rms_before, 2),
+                  e_rms_after_nm=[round(x, 2) for x in rms], learned_before=learned0, learned_after=_learned(d2))
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = (f"{r.bad_inputs} bad samples, {seen} rejected (incl. {natural} re-published), no fault; "
+                 f"e_rms {rms_before:.1f} -> {[round(x, 1) for x in rms]} nm")
+    return [r.finish()]
+
+
+PHASE_OUT_OF_RANGE = (("theta", -1.0), ("theta", 7.0), ("theta", 1e9), ("omega", -4 * math.pi), ("omega", 1e6))
+PHASE_NONFINITE = (("theta", math.nan), ("theta", math.inf), ("omega", math.nan), ("omega", math.inf))
+
+
+def _phase_burst(cell: Cell, r: FaultResult, corruptions, run: int, gap: int, check_name: str) -> None:
+    h = cell.h
+    d0 = h.diag()
+    w = _Window(cell)
+    msgs0 = h.relay.bad_spindle_msgs
+    plan = []
+    for fld, value in corruptions:
+        plan += [Action(fld, run, value), Action("pass", gap)]
+    h.relay.inject_spindle(*plan)
+    h.run_until(lambda: h.relay.idle or not cell.ctl.alive(), 60.0)
+    h.run_for(0.3)
+    bad = w.bad_delta()
+    r.bad_inputs += sum(bad.values())
+    msgs = h.relay.bad_spindle_msgs - msgs0
+    r.kept[f"{check_name}: corrupt messages"] = msgs
+    if not cell.ctl.alive():
+        r.check(C_PHASE_NONFINITE, False, f"controller exited with {cell.ctl.returncode()}: "
+                f"{_tail(cell.ctl.log(), 160)}")
+        return
+    d1 = h.diag()
+    seen = int(dval(d1, "rejected_inputs") - dval(d0, "rejected_inputs"))
+    expected = sum(bad.values()) + w.relay_delta("natural_duplicates")
+    tol = 2 * len(corruptions)          # at the edges of a run, arrival order decides which message a sample uses
+    r.kept[f"{check_name}: rejected / bad samples"] = f"{seen} / {expected}"
+    r.check(check_name, abs(seen - expected) <= tol, f"rejected {seen} of {expected} bad samples "
+            f"({msgs} messages)")
+    r.check("no fault latched", _state(d1) == "OK", f"{_state(d1)}")
+
+
+def fault_corrupt_spindle(cell: Cell, run: int = 3, gap: int = 60) -> list[FaultResult]:
+    """Spindle phase messages with out-of-range, then non-finite theta / omega: every affected sample rejected."""
+    out = []
+    r = FaultResult("corrupt spindle phase: theta < 0, > 2 pi, huge; omega < 0, huge")
+    t0 = time.monotonic()
+    w = _Window(cell)
+    _phase_burst(cell, r, PHASE_OUT_OF_RANGE, run, gap, C_PHASE_RANGE)
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = f"{r.kept.get(C_PHASE_RANGE + ': rejected / bad samples', '?')} bad samples rejected"
+    out.append(r.finish())
+    r = FaultResult("corrupt spindle phase: theta / omega NaN, Inf")
+    t0 = time.monotonic()
+    if not cell.ctl.alive():
+        cell.restart_controller()
+    w = _Window(cell)
+    _phase_burst(cell, r, PHASE_NONFINITE, run, gap, "every sample of a NaN/Inf phase message rejected")
+    r.check(C_PHASE_NONFINITE, cell.ctl.alive(), r.notes.get(C_PHASE_NONFINITE, ""))
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = ("controller died" if not cell.ctl.alive()
+                 else f"{r.kept.get('every sample of a NaN/Inf phase message rejected: rejected / bad samples')} "
+                      "bad samples rejected")
+    out.append(r.finish())
+    return out
+
+
+def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: int = 2) -> list[FaultResult]:
+    """SIGSTOP the supervisor (>= stall_s and >= min_boundaries spindle indexes), then SIGCONT."""
+    h = cell.h
+    r = FaultResult(f"stalled supervisor (SIGSTOP >= {stall_s:.0f} s and {min_boundaries} indexes, SIGCONT)")
+    t0 = time.monotonic()
+    sup = cell["supervisor"]
+    learned0 = _learned(h.diag())
+    w = _Window(cell)
+    n_out0 = len(h.mon.u)
+    sup.signal(signal.SIGSTOP)
+    t_stop = time.monotonic()
+    rev0 = h.relay.revolutions
+    h.run_until(lambda: time.monotonic() - t_stop >= stall_s and h.relay.revolutions >= rev0 + min_boundaries,
+                stall_s + h.revs(min_boundaries))
+    d1 = h.diag()
+    learned_stall = _learned(d1)
+    revs = h.relay.revolutions - rev0
+    sup.signal(signal.SIGCONT)
+    t_cont = time.monotonic()
+    r.check("controller kept controlling during the stall", len(h.mon.u) - n_out0 > 1000,
+            f"{len(h.mon.u) - n_out0} outputs")
+    # the announcement made before the stall arms one more boundary
+    r.check(C_NO_ANNOUNCE, learned_stall - learned0 <= 1, f"learned {learned0} -> {learned_stall} in {revs} indexes")
+    h.run_until(lambda: len(h.metrics_after(t_cont)) >= 1 and _learned(h.last_diag()) > learned_stall,
+                h.revs(2, margin=4.0))
+    d2 = h.last_diag()
+    r.check(C_SUP_RECOVERS, len(h.metrics_after(t_cont)) >= 1 and _learned(d2) > learned_stall,
+            f"{len(h.metrics_after(t_cont))} metrics after SIGCONT, learned {learned_stall} -> {_learned(d2)}")
+    r.check("no fault latched", _state(d2) == "OK", f"{_state(d2)}")
+    r.kept.update(stalled_s=round(t_cont - t_stop, 2), indexes_while_stalled=revs, learned_before=learned0,
+                  learned_during_stall=learned_stall, learned_after=_learned(d2))
+    w.output_checks(r, ("controller", "simulator", "supervisor"))
+    r.seconds = time.monotonic() - t0
+    r.details = (f"stopped {t_cont - t_stop:.1f} s ({revs} indexes): learned {learned0} -> {learned_stall} "
+                 f"(stalled) -> {_learned(d2)} (after SIGCONT)")
+    return [r.finish()]
+
+
+def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultResult]:
+    """SIGKILL the supervisor, run without it, restart it: learning stops, then resumes."""
+    h = cell.h
+    r = FaultResult("killed supervisor (SIGKILL, restart)")
+    t0 = time.monotonic()
+    sup = cell["supervisor"]
+    learned0 = _learned(h.diag())
+    w = _Window(cell)
+    n_out0 = len(h.mon.u)
+    code = sup.kill9()
+    r.check("supervisor killed", code == -signal.SIGKILL, f"exit {code}")
+    h.wait_revolutions(down_boundaries)
+    d1 = h.diag()
+    learned_down = _learned(d1)
+    r.check("controller kept controlling without the supervisor", len(h.mon.u) - n_out0 > 1000)
+    r.check(C_NO_ANNOUNCE, learned_down - learned0 <= 1, f"{learned0} -> {learned_down} without the supervisor")
+    t_restart = time.monotonic()
+    sup.start()
+    h.run_until(lambda: len(h.metrics_after(t_restart)) >= 1 and _learned(h.last_diag()) > learned_down,
+                h.revs(2, margin=6.0))
+    d2 = h.last_diag()
+    r.check("metrics continue after the restart", len(h.metrics_after(t_restart)) >= 1)
+    r.check(C_SUP_RESTART, _learned(d2) > learned_down,
+            f"learned {learned_down} -> {_learned(d2)}; the new supervisor counts from iteration 0 again")
+    r.check("no fault latched", _state(d2) == "OK")
+    r.kept.update(learned_before=learned0, learned_without_supervisor=learned_down, learned_after=_learned(d2),
+                  metrics_after_restart=len(h.metrics_after(t_restart)))
+    w.output_checks(r, ("controller", "simulator", "supervisor"))
+    r.seconds = time.monotonic() - t0
+    r.details = f"learned {learned0} -> {learned_down} (no supervisor) -> {_learned(d2)} (restarted)"
     return [r.finish()]
 
 
 # -- managed start ------------------------------------------------------------------------------------------
-def _run_controller(env: dict, extra: list[str], timeout: float = 40.0) -> subprocess.Popen:
+def _run_controller(env: dict, extra: list[str]) -> subprocess.Popen:
     args = ["--ros-args", "--params-file", scenario_file()] + extra
     return subprocess.Popen([sys.executable, "-m", "fts_control.controller_node"] + args, env=env, cwd=str(ROOT),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def bad_toolpath_file(path: Path) -> tuple[Path, int]:
-    """A copy of config/toolpaths/sine20.csv with a broken row; (file, its 1-based line)."""
+def bad_toolpath_file(path: Path, line: int = 12) -> tuple[Path, int]:
+    """config/toolpaths/sine20.csv with one broken row; (the file, that row's 1-based line)."""
     lines = (ROOT / "config" / "toolpaths" / "sine20.csv").read_text().splitlines()
-    k = 12
-    lines[k - 1] = "0.0959931,not-a-number"
+    lines[line - 1] = "0.0959931,not-a-number"
     path.write_text("\n".join(lines) + "\n")
-    return path, k
+    return path, line
 
 
 MALFORMED_YAML = "/**:\n  ros__parameters:\n    smc:\n      k_n: [1500.0\n    law: ilc_asmc\n"
 
 
-def fault_managed_start(env: dict | None = None, workdir: str | None = None) -> list[FaultResult]:
-    """Out-of-range parameter, malformed YAML, bad tool-path CSV: exit code 2 naming the parameter / line."""
-    env = env if env is not None else isolated_env()
-    tmp = tempfile.TemporaryDirectory(prefix="fts_start_") if workdir is None else None
-    wd = Path(workdir or tmp.name)
+def start_cases(wd: Path) -> list[tuple[str, list[str], list[str], str]]:
+    """(name, extra arguments, words the message must hold, check name)."""
     yaml_file = wd / "malformed.yaml"
     yaml_file.write_text(MALFORMED_YAML)
     csv, line = bad_toolpath_file(wd / "broken_path.csv")
-    cases = [
+    return [
         ("start: out-of-range parameter (safety.slew_rate := -1)", ["-p", "safety.slew_rate:=-1.0"],
-         ["safety.slew_rate", "allowed", "[1, 1e+07]"]),
-        ("start: malformed YAML params file", ["--params-file", str(yaml_file)],
-         [str(yaml_file), "line 4"]),
-        ("start: bad tool-path CSV", ["-p", "reference.kind:=table", "-p", f"reference.table_file:={csv}"],
-         [str(csv), f"line {line}"]),
+         ["safety.slew_rate", "allowed", "[1, 1e+07]"], "exit code 2, message names the parameter and range"),
+        ("start: malformed YAML parameter file", ["--params-file", str(yaml_file)], [str(yaml_file), "line 4"],
+         C_YAML),
+        ("start: bad tool-path CSV (reference.kind table)",
+         ["-p", "reference.kind:=table", "-p", f"reference.table_file:={csv}"], [str(csv), f"line {line}"],
+         "exit code 2, message names the file and line"),
     ]
-    t0 = time.monotonic()
-    procs = [(name, _run_controller(env, extra), needles) for name, extra, needles in cases]
+
+
+def fault_managed_start(env: dict | None = None) -> list[FaultResult]:
+    """Out-of-range parameter, malformed YAML, bad tool-path CSV: refused at configure, exit code 2."""
+    env = env if env is not None else isolated_env()
     out = []
-    for name, p, needles in procs:
-        r = FaultResult(name)
-        try:
-            text, _ = p.communicate(timeout=40)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            text, _ = p.communicate()
-        r.check("exit code 2", p.returncode == 2, f"exit code {p.returncode}")
-        missing = [n for n in needles if n not in text]
-        r.check("message names the parameter / file and line", not missing, f"missing {missing}")
-        r.check("no traceback", "Traceback" not in text)
-        msg = [ln for ln in text.splitlines() if "controller:" in ln or "Error" in ln or "refused" in ln]
-        r.kept.update(exit_code=p.returncode, message=(msg[-1] if msg else _tail(text, 200))[:300])
-        r.details = f"exit {p.returncode}: {r.kept['message'][:120]}. " + r.details
-        r.seconds = time.monotonic() - t0
-        out.append(r.finish())
-    if tmp is not None:
-        tmp.cleanup()
+    with tempfile.TemporaryDirectory(prefix="fts_start_") as wd:
+        cases = start_cases(Path(wd))
+        t0 = time.monotonic()
+        procs = [(name, _run_controller(env, extra), needles, check) for name, extra, needles, check in cases]
+        for name, p, needles, check in procs:
+            r = FaultResult(name)
+            try:
+                text, _ = p.communicate(timeout=40)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                text, _ = p.communicate()
+            missing = [n for n in needles if n not in text]
+            r.check(check, p.returncode == 2 and not missing and "Traceback" not in text,
+                    f"exit code {p.returncode}, missing {missing}" + (", traceback" if "Traceback" in text else ""))
+            lines = [ln for ln in text.splitlines() if ln.strip()]
+            msg = next((ln for ln in reversed(lines) if ln.startswith("controller:")), lines[-1] if lines else "")
+            r.kept.update(exit_code=p.returncode, message=msg[:400])
+            r.seconds = time.monotonic() - t0
+            r.details = f"exit {p.returncode}: {msg[:110]}"
+            out.append(r.finish())
     return out
 
 
 def corrupt_learned_file(path: Path) -> bytes:
-    """A learned-signal file with one payload byte flipped (checksum mismatch); its bytes."""
-    from . import params as P
-    from .controller import Controller
-    p = P.load("nominal", overrides={"law": "ilc_asmc"})
-    fp = persistence.fingerprint(p, Controller(p).path.fingerprint)
-    data = bytearray(persistence.encode([1e-3 * math.sin(k / 100) for k in range(5000)], 3.0, 7, fp))
+    """A learned-signal file of this configuration with one payload byte flipped (checksum mismatch)."""
+    data = bytearray(persistence.encode([1e-3 * math.sin(k / 100) for k in range(5000)], 3.0, 7, _fingerprint()))
     data[-100] ^= 0x40
     path.write_bytes(bytes(data))
     return bytes(data)
 
 
 def mismatched_learned_file(path: Path) -> bytes:
-    """A valid file learned under another configuration (samples_per_iteration 4000, law asmc)."""
+    """A sound file learned under another configuration (law asmc, samples_per_iteration 4000)."""
     from . import params as P
     p = P.load("nominal", overrides={"law": "asmc", "samples_per_iteration": 4000})
-    fp = persistence.fingerprint(p, "sine")
-    data = persistence.encode([0.0] * 4000, 3.0, 5, fp)
+    data = persistence.encode([0.0] * 4000, 3.0, 5, persistence.fingerprint(p, "sine"))
     path.write_bytes(data)
     return data
 
@@ -1421,47 +1482,39 @@ def quarantined(path: str | Path) -> list[Path]:
 
 
 def check_refused_file(r: FaultResult, path: str | Path, original: bytes, log: str, word: str) -> None:
-    """The file was refused with a clear message, kept byte-identical aside, never overwritten."""
+    """Refused with a clear message, kept aside byte-identical, the original name not holding it any more."""
     q = quarantined(path)
-    r.check("refused with a clear message", "learned-signal file refused" in log and word in log,
-            _tail(log, 200))
-    r.check("kept aside byte-identical", len(q) == 1 and q[0].read_bytes() == original,
-            f"{[str(x) for x in q]}")
-    r.kept.update(kept_as=str(q[0]) if q else None)
+    r.check("refused with a clear message", "learned-signal file refused" in log and word in log, _tail(log, 200))
+    r.check("kept aside byte-identical", len(q) == 1 and q[0].read_bytes() == original, f"{[x.name for x in q]}")
+    r.check("not overwritten", not Path(path).exists() or Path(path).read_bytes() != original)
+    m = re.search(r"learned-signal file refused \(([^)]*)\)", log)
+    r.kept.update(kept_as=q[0].name if q else None, message=m.group(1)[:200] if m else None)
+    r.details = f"refused ({(m.group(1) if m else '?')[-60:]}), kept as {q[0].name if q else None}"
 
 
-def fault_refused_learned_file(env: dict | None = None) -> list[FaultResult]:
-    """A mismatching learned-signal file at start (no peers needed): refused with a message, kept."""
+def fault_mismatched_learned_file(env: dict | None = None) -> list[FaultResult]:
+    """A learned-signal file of another configuration at start: refused with a message, kept; starts fresh."""
     env = env if env is not None else isolated_env()
-    out = []
+    r = FaultResult("start: learned-signal file of another configuration")
+    t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="fts_learned_") as wd:
         path = Path(wd) / "learned.bin"
         original = mismatched_learned_file(path)
-        t0 = time.monotonic()
-        r = FaultResult("start: mismatching learned-signal file")
         p = _run_controller(env, ["-p", f"persistence.path:={path}"])
-        text = ""
         t_end = time.monotonic() + 30
+        while time.monotonic() < t_end and p.poll() is None and not quarantined(path):
+            time.sleep(0.1)
+        time.sleep(0.3)
+        p.send_signal(signal.SIGINT)
         try:
-            while time.monotonic() < t_end and p.poll() is None:
-                time.sleep(0.2)
-                if quarantined(path):
-                    time.sleep(0.5)
-                    break
-        finally:
-            p.send_signal(signal.SIGINT)
-            try:
-                text, _ = p.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                text, _ = p.communicate()
+            text, _ = p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            text, _ = p.communicate()
         check_refused_file(r, path, original, text, "another configuration")
-        r.check("starts fresh instead (runs, exits cleanly)", p.returncode == 0, f"exit {p.returncode}")
-        r.check("original name not overwritten at start", not path.exists() or path.read_bytes() != original)
-        r.seconds = time.monotonic() - t0
-        r.details = f"kept as {Path(r.kept.get('kept_as') or '-').name}. " + r.details
-        out.append(r.finish())
-    return out
+        r.check("starts fresh and runs (exit 0 on SIGINT)", p.returncode == 0, f"exit {p.returncode}")
+    r.seconds = time.monotonic() - t0
+    return [r.finish()]
 
 
 # -- the campaign --------------------------------------------------------------------------------------------
@@ -1469,7 +1522,6 @@ def fault_refused_learned_file(env: dict | None = None) -> list[FaultResult]:
 class Campaign:
     results: list[FaultResult] = field(default_factory=list)
     seconds: float = 0.0
-    notes: list[str] = field(default_factory=list)
 
     def add(self, rs: list[FaultResult], log: Callable[[str], None] | None = None) -> None:
         self.results.extend(rs)
@@ -1485,89 +1537,104 @@ class Campaign:
                 "out_of_range_outputs": sum(r.out_of_range_outputs for r in self.results),
                 "iterations_lost": sum(lost) if lost else None,
                 "slew_violations": sum(r.slew_violations for r in self.results),
-                "failed": [r.name for r in inj if not r.survived],
+                "not_survived": [r.name for r in inj if not r.survived],
                 "seconds": round(self.seconds, 1)}
 
 
+HEADER = f"{'fault':<64} {'inj':>3} {'surv':>4} {'bad':>5}  detail"
+
+
 def format_row(r: FaultResult) -> str:
-    return (f"{r.name[:58]:<58} {'yes' if r.injected else 'no':>4} {'yes' if r.survived else 'NO':>5} "
-            f"{r.bad_inputs:>6}  {r.details.strip()}")
-
-
-HEADER = f"{'fault':<58} {'inj':>4} {'surv':>5} {'bad':>6}  detail"
+    text = r.details + (("; " if r.details else "") + r.failure_text() if r.failed else "")
+    return f"{r.name[:64]:<64} {'yes' if r.injected else 'no':>3} {'yes' if r.survived else 'NO':>4} " \
+           f"{r.bad_inputs:>5}  {text}"
 
 
 def _guard(name: str, fn: Callable[[], list[FaultResult]]) -> list[FaultResult]:
-    """Run one fault; an exception in the campaign machinery is a failed (not survived) fault."""
+    """Run one fault; an exception of the campaign machinery makes it a fault not survived."""
     t0 = time.monotonic()
     try:
         return fn()
-    except Exception as exc:  # noqa: BLE001 - reported, the campaign goes on
-        r = FaultResult(name, details=f"campaign error: {type(exc).__name__}: {exc}")
-        r.check("ran", False)
+    except Exception as exc:  # noqa: BLE001 - reported; the campaign goes on
+        r = FaultResult(name)
+        r.check("ran", False, f"campaign error: {type(exc).__name__}: {exc}")
         r.seconds = time.monotonic() - t0
         return [r.finish()]
 
 
-def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
-                 env: dict | None = None) -> Campaign:
-    """Every fault of the list on two lockstep cells (one with persistence, one on the wall clock)."""
+def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print, env: dict | None = None,
+                 controller_module: str = "fts_control.controller_node",
+                 supervisor_module: str = "fts_control.supervisor_node") -> Campaign:
+    """Every fault of the list: managed start, then two lockstep cells (one with persistence, one on the wall
+    clock).  About 2-3 minutes on a 2-core host; ``quick``: a subset on the first cell only."""
     t0 = time.monotonic()
     env = env if env is not None else isolated_env()
+    mods = {"controller_module": controller_module, "supervisor_module": supervisor_module}
     c = Campaign()
     if log:
-        log(f"# fault campaign on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} (localhost only)")
+        log(f"# fault campaign: ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}, localhost only; every command checked "
+            f"against [{U_MIN}, {U_MAX}] V and {SLEW_RATE * TS:g} V per sample")
         log(HEADER)
     c.add(_guard("managed start", lambda: fault_managed_start(env)), log)
-    c.add(_guard("mismatching learned file", lambda: fault_refused_learned_file(env)), log)
+    c.add(_guard("learned file of another configuration", lambda: fault_mismatched_learned_file(env)), log)
 
-    # cell A: lockstep, sample-time watchdog, persistence, started on a corrupt learned-signal file
+    # cell A: lockstep, sample-time watchdog, persistence; started on a corrupt learned-signal file
     with tempfile.TemporaryDirectory(prefix="fts_campaign_") as wd:
         path = Path(wd) / "learned.bin"
         original = corrupt_learned_file(path)
-        cell = Cell(env, namespace=f"fault_a{os.getpid()}", persistence_path=str(path), workdir=wd)
-        r = FaultResult("start: corrupt learned-signal file")
+        cell = Cell(env, namespace=f"fault_a{os.getpid()}", persistence_path=str(path), workdir=wd, **mods)
+        r = FaultResult("start: corrupt learned-signal file (checksum)")
         try:
             cell.start()
             warm_up(cell, 2)
             check_refused_file(r, path, original, cell.ctl.log(), "checksum")
+            c.results.append(r)                   # logged when the run is over (never overwritten?)
             steps = [
                 ("parameter out of range", lambda: fault_parameter_out_of_range(cell)),
                 ("killed controller", lambda: fault_killed_controller(cell)),
                 ("spindle stop", lambda: fault_spindle_stop(cell)),
                 ("dropped samples", lambda: fault_dropped_samples(cell)),
-                ("stalled supervisor", lambda: fault_stalled_supervisor(cell)),
                 ("bad encoder input", lambda: fault_bad_encoder_input(cell)),
+                ("stalled supervisor", lambda: fault_stalled_supervisor(cell)),
                 ("killed supervisor", lambda: fault_killed_supervisor(cell)),
-                ("corrupt spindle", lambda: fault_corrupt_spindle(cell)),
+                ("corrupt spindle phase", lambda: fault_corrupt_spindle(cell)),
             ]
+            if quick:
+                steps = [st for st in steps if st[0] in ("killed controller", "spindle stop", "bad encoder input")]
             for name, fn in steps:
-                if not cell.ctl.alive():          # a crash is reported by its fault; the next one needs a controller
+                if not cell.ctl.alive():          # a crash is its fault's result; the next fault needs a controller
                     cell.restart_controller()
                 c.add(_guard(name, fn), log)
             q = quarantined(path)
-            r.check("quarantined file never overwritten during the run", bool(q) and q[0].read_bytes() == original)
+            r.check("the refused file was never overwritten during the run", len(q) == 1
+                    and q[0].read_bytes() == original)
         except Exception as exc:  # noqa: BLE001
             r.check("cell ran", False, f"{type(exc).__name__}: {exc}")
+            if r not in c.results:
+                c.results.append(r)
         finally:
             cell.close()
-        c.add([r.finish()], log)
+        r.finish()
+        if log:
+            log(format_row(r))
+    if quick:
+        c.seconds = time.monotonic() - t0
+        return c
 
-    # cell B: lockstep, wall-clock watchdog: the encoder stream stops
-    cell = Cell(env, namespace=f"fault_b{os.getpid()}", time_base="wall")
+    # cell B: lockstep, wall-clock watchdog (the encoder stream stops)
+    cell = Cell(env, namespace=f"fault_b{os.getpid()}", time_base="wall", resend_timeout=0.01, **mods)
     try:
         cell.start()
         warm_up(cell, 2)
         c.add(_guard("samples stop", lambda: fault_samples_stop(cell)), log)
     except Exception as exc:  # noqa: BLE001
-        rr = FaultResult("wall-clock cell", details=f"campaign error: {type(exc).__name__}: {exc}")
-        rr.check("ran", False)
+        rr = FaultResult("wall-clock cell")
+        rr.check("ran", False, f"{type(exc).__name__}: {exc}")
         c.add([rr.finish()], log)
     finally:
         cell.close()
+        if log:
+            for n in cell.notes:
+                log(f"# note (wall-clock cell): {n}")
     c.seconds = time.monotonic() - t0
     return c
-
-
-def summary_json(c: Campaign) -> str:
-    return json.dumps(c.totals(), sort_keys=False)

@@ -186,6 +186,9 @@ SPECS: tuple[Spec, ...] = (
     # --- nodes ----------------------------------------------------------------
     _s("mode", "lockstep", "simulator pacing: lockstep (sample k+1 only after command k) or free_running "
        "(wall clock at 1/sample_time)", choices=("lockstep", "free_running"), node="simulator"),
+    _s("rate_factor", 1.0, "free_running: wall-clock pace as a fraction of real time (1 = 10 kHz at "
+       "sample_time 1e-4; lower it where the transport cannot keep the real rate)", 0.001, 10.0,
+       node="simulator"),
     _s("spindle_divider", 10, "publish the spindle phase every this many samples (1 kHz at 10)", 1, 10000,
        node="simulator"),
     _s("clock_divider", 10, "publish /clock every this many samples (1 kHz at 10)", 1, 10000, node="simulator"),

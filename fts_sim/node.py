@@ -65,6 +65,7 @@ class SimulatorNode(Node):
         self.late_commands = 0
         self.missing_commands = 0
         self._got_command_for = -1
+        self._newest_cmd = -1
         self._t0 = 0.0
         self._wall_start = 0.0
         self._sent_at = 0.0
@@ -112,12 +113,14 @@ class SimulatorNode(Node):
             if len(msg.effort) < 1:
                 self.stale_commands += 1
                 return
-            if k < self.k:                 # its sample's deadline has passed
-                self.late_commands += 1
+            if k <= self._newest_cmd or k > self.k:
+                self.stale_commands += 1     # older than one already applied, or from the future
                 return
-            if k == self.k:
-                self._got_command_for = k
-                self.u_last = msg.effort[0]
+            if k < self.k:                   # after its sample's deadline: a DAC takes it when it comes
+                self.late_commands += 1
+            self._newest_cmd = k
+            self._got_command_for = k
+            self.u_last = msg.effort[0]
 
     def tick(self, now: float) -> float | None:
         """Free-running pacing: publish every sample whose wall time has come; seconds to the next.
@@ -142,7 +145,7 @@ class SimulatorNode(Node):
                 self.resent += 1
                 self._sent_at = now
             return max(self._sent_at + rs - now, 0.0)
-        ts = self.p["sample_time"]
+        ts = self.p["sample_time"] / self.p["rate_factor"]
         while now >= self._t0 + (self.plant.k + 1) * ts:
             if self._got_command_for != self.k:
                 self.missing_commands += 1       # hold the last command
@@ -202,6 +205,14 @@ class SimulatorNode(Node):
         return response
 
 
+def settle(ex, seconds: float = 1.0) -> None:
+    """Free-running starts the wall clock at once: give the reliable readers just matched time to
+    finish their handshake first (their first samples otherwise come tens of ms late)."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end and rclpy.ok():
+        ex.spin_once(timeout_sec=0.02)
+
+
 def _wait_for_peers(node: SimulatorNode, ex) -> int | None:
     n = node.p["expect_subscribers"]
     if not rt.wait_for_subscribers([(node.pub_enc, n), (node.pub_spindle, n)], ex, node.p["start_timeout"]):
@@ -210,6 +221,8 @@ def _wait_for_peers(node: SimulatorNode, ex) -> int | None:
     if node.lockstep:
         while node.sub_cmd.get_publisher_count() < 1 and rclpy.ok():
             ex.spin_once(timeout_sec=0.02)
+    else:
+        settle(ex)
     node.start()
     return None
 

@@ -33,7 +33,7 @@ def _leftovers(pid: int) -> list[str]:
 def test_bench_transport_smoke():
     env = isolated_env()
     proc = subprocess.Popen([sys.executable, "-m", "fts_control.bench_transport", "--samples", "2000",
-                             "--warmup", "500", "--json-only"], env=env, cwd=str(ROOT),
+                             "--warmup", "500", "--repeat", "1", "--json-only"], env=env, cwd=str(ROOT),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         out, err = proc.communicate(timeout=300)
