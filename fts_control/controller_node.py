@@ -51,6 +51,7 @@ from . import params as P
 from . import persistence, reference, rt
 from .controller import Controller
 from .safety import SafeController
+from .wire import JointStateWire, decode
 
 ROLES = ["controller"]
 
@@ -66,7 +67,7 @@ class ControllerNode(LifecycleNode):
         self.pub_cmd = self.create_publisher(JointState, "command", rt.QOS_SAMPLES)
         self.pub_state = self.create_publisher(JointState, "controller_state", rt.QOS_STATE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)
-        self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES)
+        self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES, raw=True)
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_STATE)
         self.sub_boundary = self.create_subscription(JointState, "iteration_boundary", self.on_boundary,
                                                      rt.QOS_LATCHED)
@@ -79,7 +80,8 @@ class ControllerNode(LifecycleNode):
         rt.live_parameter_guard(self, self.p, self._apply_live)
         self.create_timer(1.0, self.publish_diagnostics)
 
-        self._cmd = JointState(name=["fts_piezo"], position=[0.0], effort=[0.0])
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
         self._state = JointState(name=["eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"], position=[0.0] * 5)
         self.state_div = 10
         self.core: Controller | None = None
@@ -179,9 +181,14 @@ class ControllerNode(LifecycleNode):
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)
 
-    def on_encoder(self, msg: JointState) -> None:
-        st = msg.header.stamp
-        t_ns = st.sec * rt.NS_PER_S + st.nanosec
+    def on_encoder(self, raw: bytes) -> None:
+        got = self._enc.unpack(raw)
+        if got is not None:
+            t_ns, y = got[0], got[1][0]
+        else:                                        # another layout: the general decoder
+            msg = decode(raw)
+            t_ns = rt.stamp_ns(msg.header.stamp)
+            y = msg.position[0] if len(msg.position) else float("nan")
         safe = self.safe
         if safe is None:                             # not configured: no output of ours
             return
@@ -189,17 +196,15 @@ class ControllerNode(LifecycleNode):
         self._last_t_ns, self._last_wall = t_ns, time.monotonic()
         core = self.core
         if not self.active:                          # inactive: ramp to the safe voltage, hold it
-            u = safe.limiter.ramp(safe.safe_voltage, safe.limiter.du)
-            self._publish(st, core.yd, u)
+            self._publish(t_ns, core.yd, safe.limiter.ramp(safe.safe_voltage, safe.limiter.du))
             return
-        theta = self.spindle.theta_at(t_ns) if len(msg.position) else None
+        theta = self.spindle.theta_at(t_ns)
         if theta is None:
             # no angle, no reference: the guard rejects it (held output), the watchdog counts time
             self.no_phase += 1
             theta = float("nan")
-        y = msg.position[0] if len(msg.position) else float("nan")
         u = safe.step(y, theta, self.spindle.omega, t_ns, now)
-        self._publish(st, core.yd, u)
+        self._publish(t_ns, core.yd, u)
         self.samples += 1
         if core.learned != self._learned_seen:       # a boundary learned: save it (worker thread)
             self._learned_seen = core.learned
@@ -207,7 +212,7 @@ class ControllerNode(LifecycleNode):
                 self.saver.submit(core.ilc.u if core.ilc is not None else [], core.eta_hat, core.learned
                                   + self.loaded_iterations)
         if self.samples % self.state_div == 0:
-            self._publish_state(st)
+            self._publish_state(t_ns)
 
     def tick(self, now: float) -> float | None:
         """Wall time base: drive the watchdog when samples stop, and publish its ramp."""
@@ -219,23 +224,17 @@ class ControllerNode(LifecycleNode):
             if safe.faulted:
                 # stamped with the sample time the simulator is expected to be at
                 t_ns = self._last_t_ns + int((now - self._last_wall) * 1e9) // self.ts_ns * self.ts_ns
-                st = JointState().header.stamp
-                rt.set_stamp(st, t_ns)
-                self._publish(st, self.core.yd, u)
+                self._publish(t_ns, self.core.yd, u)
                 self._last_t_ns, self._last_wall = t_ns, now
         return safe.watchdog.timeout_s
 
-    def _publish(self, st, yd: float, u: float) -> None:
-        cmd = self._cmd
-        cmd.header.stamp = st
-        cmd.position[0] = yd
-        cmd.effort[0] = u
-        self.pub_cmd.publish(cmd)
+    def _publish(self, t_ns: int, yd: float, u: float) -> None:
+        self.pub_cmd.publish(self._cmd.pack(t_ns, (yd, u)))
 
-    def _publish_state(self, st) -> None:
+    def _publish_state(self, t_ns: int) -> None:
         core = self.core
         s = self._state
-        s.header.stamp = st
+        rt.set_stamp(s.header.stamp, t_ns)
         pos = s.position
         pos[0] = core.eta_hat
         pos[1] = getattr(core.law, "sigma", 0.0)

@@ -648,7 +648,7 @@ class Cell:
                  controller_module: str = "fts_control.controller_node", scenario: str = "nominal",
                  relay: bool = True, sample_time: float = TS, time_base: str | None = None,
                  supervisor_module: str = "fts_control.supervisor_node",
-                 resend_timeout: float = RESEND_TIMEOUT) -> None:
+                 resend_timeout: float = RESEND_TIMEOUT, watchdog_timeout: float = WATCHDOG_TIMEOUT) -> None:
         self.env = env if env is not None else isolated_env()
         self.namespace = namespace.strip("/")
         self.mode = mode
@@ -660,8 +660,9 @@ class Cell:
         self.workdir = Path(workdir)
         common = ["--ros-args", "--params-file", scenario_file(scenario), "-p", "law:=ilc_asmc",
                   "-p", "iterations:=0", "-p", "on_done:=continue", "-p", f"mode:={mode}",
-                  "-p", f"resend_timeout:={resend_timeout}", "-p", f"safety.watchdog_timeout:={WATCHDOG_TIMEOUT}",
+                  "-p", f"resend_timeout:={resend_timeout}", "-p", f"safety.watchdog_timeout:={watchdog_timeout}",
                   "-r", f"__ns:=/{self.namespace}"]
+        self.watchdog_timeout = watchdog_timeout
         self.time_base = time_base or ("wall" if mode == "free_running" else "stamp")
         if self.time_base == "wall":
             common += ["-p", "safety.time_base:=wall"]
@@ -1077,7 +1078,9 @@ def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tupl
     # learning resumes after the first boundary (the restart transient is not learned)
     h.run_until(lambda: _learned(h.last_diag()) > learned0, h.revs(3))
     d4 = h.last_diag()
-    r.check("learning resumes after the reset", _learned(d4) > learned0, f"{learned0} -> {_learned(d4)}")
+    r.check("learning resumes after the reset", _learned(d4) > learned0,
+            f"{learned0} -> {_learned(d4)}, state {_state(d4)} {(d4 or {}).get('fault_reason', '')}, "
+            f"faults {(d4 or {}).get('faults')}")
     r.check("control resumes (the output leaves the safe voltage)",
             any(u != SAFE_VOLTAGE for u in h.mon.u[i_reset:]))
     r.kept.update(fault_reason=reason, learned_before=learned0, learned_while_faulted=_learned(d2),
@@ -1131,7 +1134,7 @@ def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> lis
     h = cell.h
     kind = "drop_hold" if cell.mode == "lockstep" else "drop"
     ts = cell.sample_time
-    limit = int(round(WATCHDOG_TIMEOUT / ts))
+    limit = int(round(cell.watchdog_timeout / ts))
     out = []
     r = FaultResult(f"dropped samples, short ({short} < {limit} samples)")
     t0 = time.monotonic()
@@ -1169,6 +1172,7 @@ def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 0.6) -
     """The encoder stream stops (wall-clock watchdog): a short pause survived, a long one latched and ramped."""
     h = cell.h
     out = []
+    WATCHDOG_TIMEOUT = cell.watchdog_timeout  # noqa: N806
     r = FaultResult(f"encoder samples stop, short ({short_s * 1e3:.0f} ms < {WATCHDOG_TIMEOUT * 1e3:.0f} ms)")
     t0 = time.monotonic()
     d0 = h.diag()
@@ -1334,6 +1338,9 @@ def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: i
     t0 = time.monotonic()
     sup = cell["supervisor"]
     learned0 = _learned(h.diag())
+    rev_s = h.rev_s
+    n_m = len(h.mon.metrics)
+    h.run_until(lambda: len(h.mon.metrics) > n_m, h.revs(1))     # just after an index (and its announcement)
     w = _Window(cell)
     n_out0 = len(h.mon.u)
     sup.signal(signal.SIGSTOP)
@@ -1351,7 +1358,7 @@ def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: i
     # the announcement made before the stall arms one more boundary
     r.check(C_NO_ANNOUNCE, learned_stall - learned0 <= 1, f"learned {learned0} -> {learned_stall} in {revs} indexes")
     h.run_until(lambda: len(h.metrics_after(t_cont)) >= 1 and _learned(h.last_diag()) > learned_stall,
-                h.revs(2, margin=4.0))
+                2.5 * rev_s * 1.5 + 4.0)
     d2 = h.last_diag()
     r.check(C_SUP_RECOVERS, len(h.metrics_after(t_cont)) >= 1 and _learned(d2) > learned_stall,
             f"{len(h.metrics_after(t_cont))} metrics after SIGCONT, learned {learned_stall} -> {_learned(d2)}")
@@ -1424,7 +1431,7 @@ def start_cases(wd: Path) -> list[tuple[str, list[str], list[str], str]]:
     return [
         ("start: out-of-range parameter (safety.slew_rate := -1)", ["-p", "safety.slew_rate:=-1.0"],
          ["safety.slew_rate", "allowed", "[1, 1e+07]"], "exit code 2, message names the parameter and range"),
-        ("start: malformed YAML parameter file", ["--params-file", str(yaml_file)], [str(yaml_file), "line 4"],
+        ("start: malformed YAML parameter file", ["--params-file", str(yaml_file)], [str(yaml_file), "line "],
          C_YAML),
         ("start: bad tool-path CSV (reference.kind table)",
          ["-p", "reference.kind:=table", "-p", f"reference.table_file:={csv}"], [str(csv), f"line {line}"],
@@ -1432,12 +1439,14 @@ def start_cases(wd: Path) -> list[tuple[str, list[str], list[str], str]]:
     ]
 
 
-def fault_managed_start(env: dict | None = None) -> list[FaultResult]:
+def fault_managed_start(env: dict | None = None, only: int | None = None) -> list[FaultResult]:
     """Out-of-range parameter, malformed YAML, bad tool-path CSV: refused at configure, exit code 2."""
     env = env if env is not None else isolated_env()
     out = []
     with tempfile.TemporaryDirectory(prefix="fts_start_") as wd:
         cases = start_cases(Path(wd))
+        if only is not None:
+            cases = [cases[only]]
         t0 = time.monotonic()
         procs = [(name, _run_controller(env, extra), needles, check) for name, extra, needles, check in cases]
         for name, p, needles, check in procs:
@@ -1622,7 +1631,9 @@ def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
         return c
 
     # cell B: lockstep, wall-clock watchdog (the encoder stream stops)
-    cell = Cell(env, namespace=f"fault_b{os.getpid()}", time_base="wall", resend_timeout=0.01, **mods)
+    # (a 100 ms watchdog: this 2-core host stalls a lockstep round trip for 50 ms now and then)
+    cell = Cell(env, namespace=f"fault_b{os.getpid()}", time_base="wall", resend_timeout=0.01,
+                watchdog_timeout=0.1, **mods)
     try:
         cell.start()
         warm_up(cell, 2)

@@ -6,10 +6,12 @@ executor costs 50-75 us, a ``take_message`` on a subscription handle ~1 us.  At
 WaitSet over the hot subscriptions, ``take_message``, the handler, in one thread
 (:class:`InlineLoop`).  Everything slow (parameters, services, /clock, timers) stays
 on an ordinary SingleThreadedExecutor that the loop spins with zero timeout every
-``service_period`` seconds of wall time, so ``ros2 param set`` and the services keep
+``service_period`` seconds of wall time (20 ms), so ``ros2 param set`` and the services keep
 working during a run.  The hot subscriptions are ordinary subscriptions with the
 same handler as callback: if the executor happens to take a hot message, it is
-processed by the same code, once, in order (one thread).
+processed by the same code, once, in order (one thread).  A zero-timeout spin of the
+executor costs ~0.3 ms here, hence every 20 ms: parameters and services answer
+within that, and the per-sample path loses ~1.5 %.
 """
 from __future__ import annotations
 
@@ -155,7 +157,7 @@ class InlineLoop:
     ``deadline`` hooks (free-running simulator) get called when their time has come.
     """
 
-    def __init__(self, executor: SingleThreadedExecutor, context=None, service_period: float = 0.005) -> None:
+    def __init__(self, executor: SingleThreadedExecutor, context=None, service_period: float = 0.02) -> None:
         self.executor = executor
         self.context = context or rclpy.get_default_context()
         self.service_period = service_period

@@ -35,6 +35,7 @@ from std_srvs.srv import SetBool, Trigger
 from . import params as P
 from . import reference, rt
 from .metrics import ErrorAccumulator, IterationMetrics, header, row
+from .wire import JointStateWire, decode
 
 PI = math.pi
 METRIC_FIELDS = ["iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e_rms_pct", "e_max_true_nm",
@@ -51,7 +52,8 @@ class SupervisorNode(Node):
         self.pub_boundary = self.create_publisher(JointState, "iteration_boundary", rt.QOS_LATCHED)
         self.pub_metrics = self.create_publisher(JointState, "metrics", rt.QOS_METRICS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)
-        self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES)
+        self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES, raw=True)
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_STATE)
         self.spindle = rt.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
         # tool paths handed over by the CNC, switched in at an index for controller and supervisor alike
@@ -92,11 +94,17 @@ class SupervisorNode(Node):
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)
 
-    def on_encoder(self, msg: JointState) -> None:
+    def on_encoder(self, raw: bytes) -> None:
         if self.finished:
             return
-        st = msg.header.stamp
-        t_ns = st.sec * rt.NS_PER_S + st.nanosec
+        got = self._enc.unpack(raw)
+        if got is not None:
+            t_ns, pos = got
+        else:                                        # another layout: the general decoder
+            msg = decode(raw)
+            t_ns, pos = rt.stamp_ns(msg.header.stamp), tuple(msg.position)
+            if not pos:
+                return
         theta = self.spindle.theta_at(t_ns)
         if theta is None:
             self.no_phase += 1
@@ -114,7 +122,6 @@ class SupervisorNode(Node):
                 return
         self._theta_prev = theta
         yd = self.path.eval(theta)[0]
-        pos = msg.position
         self.acc.add(pos[0] - yd, yd)
         if len(pos) > 1:
             self.acc_true.add(pos[1] - yd, yd)

@@ -30,6 +30,7 @@ from std_srvs.srv import Trigger
 
 from fts_control import params as P
 from fts_control import rt
+from fts_control.wire import JointStateWire, decode
 from fts_sim.plant import FtsPlant
 
 
@@ -48,13 +49,15 @@ class SimulatorNode(Node):
         self.pub_spindle = self.create_publisher(JointState, "spindle", rt.QOS_STATE)
         self.pub_clock = self.create_publisher(Clock, "/clock", rt.QOS_CLOCK)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)
-        self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, rt.QOS_SAMPLES)
+        self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, rt.QOS_SAMPLES, raw=True)
         self.create_service(Trigger, "~/stop", self._srv_stop)
         self.create_timer(1.0, self.publish_diagnostics)
         rt.live_parameter_guard(self, self.p, self._apply_live)
 
         # messages are built once and mutated per sample (a JointState costs ~5 us to build)
-        self._enc = JointState(name=["fts_z", "fts_z_true"], position=[0.0, 0.0])
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        self._enc_bytes = b""
+        self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
         self._spd = JointState(name=["spindle"], position=[0.0], velocity=[0.0])
         self._clk = Clock()
         self.k = -1                # last sample published
@@ -87,32 +90,35 @@ class SimulatorNode(Node):
         if k % self.clock_div == 0:
             rt.set_stamp(self._clk.clock, t_ns)
             self.pub_clock.publish(self._clk)
-        e = self._enc
-        rt.set_stamp(e.header.stamp, t_ns)
-        e.position[0] = plant.measure()
-        e.position[1] = plant.x[plant.out_index]
-        self.pub_enc.publish(e)
+        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
+        self.pub_enc.publish(self._enc_bytes)
         self._sent_at = time.monotonic()
 
-    def on_command(self, msg: JointState) -> None:
-        k = rt.stamp_ns(msg.header.stamp) // self.ts_ns
+    def on_command(self, raw: bytes) -> None:
+        got = self._cmd.unpack(raw)
+        if got is None:                      # another layout: the general decoder
+            msg = decode(raw)
+            if len(msg.effort) < 1:
+                self.stale_commands += 1
+                return
+            t_ns, u = rt.stamp_ns(msg.header.stamp), msg.effort[0]
+        else:
+            t_ns, u = got[0], got[1][1]
+        k = t_ns // self.ts_ns
         if self.stopped:
             return
         if self.lockstep:
-            if k != self.k or k == self._got_command_for or len(msg.effort) < 1:
+            if k != self.k or k == self._got_command_for:
                 self.stale_commands += 1
                 return
             self._got_command_for = k
-            self.u_last = msg.effort[0]
+            self.u_last = u
             self.plant.apply(self.u_last)
             if self.max_samples and self.plant.k >= self.max_samples:
                 self.stopped = True
                 return
             self.publish_sample()
         else:
-            if len(msg.effort) < 1:
-                self.stale_commands += 1
-                return
             if k <= self._newest_cmd or k > self.k:
                 self.stale_commands += 1     # older than one already applied, or from the future
                 return
@@ -120,7 +126,7 @@ class SimulatorNode(Node):
                 self.late_commands += 1
             self._newest_cmd = k
             self._got_command_for = k
-            self.u_last = msg.effort[0]
+            self.u_last = u
 
     def tick(self, now: float) -> float | None:
         """Free-running pacing: publish every sample whose wall time has come; seconds to the next.
@@ -141,7 +147,7 @@ class SimulatorNode(Node):
                 m.position[0] = sp.theta
                 m.velocity[0] = sp.omega
                 self.pub_spindle.publish(m)
-                self.pub_enc.publish(self._enc)       # the same sample, the same reading
+                self.pub_enc.publish(self._enc_bytes)  # the same sample, the same reading
                 self.resent += 1
                 self._sent_at = now
             return max(self._sent_at + rs - now, 0.0)
