@@ -16,7 +16,7 @@ and in its own namespace, in fresh processes:
 ``composed_raw``
     the same form with no control maths: three bare rclpy nodes in one process, one
     ``rt.InlineLoop``, ``rt.QOS_SAMPLES``: a simulator-like node publishes the encoder
-    JointState (2 joints, one reused message, stamp set per sample), a controller-like
+    JointState (2 joints, the same pre-serialized bytes as the cell: fts_control.wire), a controller-like
     node takes it inline and answers with the command JointState (1 joint, position +
     effort), the simulator-like node takes the answer and sends the next sample; a
     supervisor-like node takes every encoder sample too.  Timed over the same window.
@@ -171,15 +171,20 @@ def _raw_node_classes():
     from sensor_msgs.msg import JointState
 
     from . import rt
+    from .wire import JointStateWire
 
+    # the same bytes as the cell: fixed-layout templates, raw subscriptions (fts_control.wire)
     class RawSim(Node):
         """Publishes encoder sample k+1 when the command for sample k came back (lockstep)."""
 
         def __init__(self, namespace: str, max_samples: int = 0, resend: float = 0.5) -> None:
             super().__init__("raw_simulator", namespace=namespace)
             self.pub_enc = self.create_publisher(JointState, "encoder", rt.QOS_SAMPLES)
-            self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, rt.QOS_SAMPLES)
-            self._enc = JointState(name=["fts_z", "fts_z_true"], position=[0.0, 0.0])
+            self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, rt.QOS_SAMPLES,
+                                                    raw=True)
+            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+            self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
+            self._enc_bytes = b""
             self.max_samples, self.resend = max_samples, resend
             self.k = -1              # last sample published
             self.n = 0               # commands applied (= the simulator's plant.k)
@@ -193,19 +198,16 @@ def _raw_node_classes():
         def publish_sample(self) -> None:
             k = self.n
             self.k = k
-            e = self._enc
-            rt.set_stamp(e.header.stamp, k * TS_NS)
-            pos = e.position
-            pos[0] = k * 1e-9
-            pos[1] = -k * 1e-9
-            self.pub_enc.publish(e)
+            self._enc_bytes = self._enc.pack(k * TS_NS, (k * 1e-9, -k * 1e-9))
+            self.pub_enc.publish(self._enc_bytes)
             self._sent_at = time.monotonic()
 
-        def on_command(self, msg) -> None:
-            k = rt.stamp_ns(msg.header.stamp) // TS_NS
+        def on_command(self, raw) -> None:
+            got = self._cmd.unpack(raw)
             if self.stopped:
                 return
-            if k != self.k or len(msg.effort) < 1:
+            k = got[0] // TS_NS if got is not None else -1
+            if k != self.k:
                 self.stale += 1
                 return
             self.n += 1
@@ -219,7 +221,7 @@ def _raw_node_classes():
             if not self.started or self.stopped:
                 return None
             if now - self._sent_at >= self.resend:
-                self.pub_enc.publish(self._enc)
+                self.pub_enc.publish(self._enc_bytes)
                 self.resent += 1
                 self._sent_at = now
             return max(self._sent_at + self.resend - now, 0.0)
@@ -235,16 +237,15 @@ def _raw_node_classes():
         def __init__(self, namespace: str) -> None:
             super().__init__("raw_controller", namespace=namespace)
             self.pub_cmd = self.create_publisher(JointState, "command", rt.QOS_SAMPLES)
-            self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES)
-            self._cmd = JointState(name=["fts_piezo"], position=[0.0], effort=[0.0])
+            self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES,
+                                                    raw=True)
+            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+            self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
             self.samples = 0
 
-        def on_encoder(self, msg) -> None:
-            cmd = self._cmd
-            cmd.header.stamp = msg.header.stamp
-            cmd.position[0] = msg.position[0]
-            cmd.effort[0] = 0.0
-            self.pub_cmd.publish(cmd)
+        def on_encoder(self, raw) -> None:
+            t_ns, pos = self._enc.unpack(raw)
+            self.pub_cmd.publish(self._cmd.pack(t_ns, (pos[0], 0.0)))
             self.samples += 1
 
     class RawSup(Node):
@@ -252,12 +253,14 @@ def _raw_node_classes():
 
         def __init__(self, namespace: str) -> None:
             super().__init__("raw_supervisor", namespace=namespace)
-            self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES)
+            self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES,
+                                                    raw=True)
+            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
             self.samples = 0
             self.last_ns = 0
 
-        def on_encoder(self, msg) -> None:
-            self.last_ns = rt.stamp_ns(msg.header.stamp)
+        def on_encoder(self, raw) -> None:
+            self.last_ns = self._enc.unpack(raw)[0]
             self.samples += 1
 
     return RawSim, RawCtl, RawSup

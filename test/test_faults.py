@@ -32,11 +32,14 @@ def assert_kept(results: list[F.FaultResult]) -> None:
         assert r.out_of_range_outputs == 0, f"{r.name}: output out of range"
         assert r.slew_violations == 0, f"{r.name}: slew limit exceeded"
         for k in r.failed:
-            (known if k in F.KNOWN_ISSUES else unknown).append(f"{r.name}: {k} ({r.notes.get(k, '')})")
+            text = f"{r.name}: {k} ({r.notes.get(k, '')})"
+            if k in F.KNOWN_ISSUES:
+                known.append(f"{text} -> defect: {F.KNOWN_ISSUES[k]}")
+            else:
+                unknown.append(text)
     assert not unknown, "\n".join(unknown)
     if known:
-        pytest.xfail("known defect: " + " | ".join(f"{k} -> {F.KNOWN_ISSUES[k.split(': ', 1)[1].split(' (')[0]]}"
-                                                    for k in known))
+        pytest.xfail(" | ".join(known))
 
 
 def by_name(results: list[F.FaultResult], word: str) -> F.FaultResult:
