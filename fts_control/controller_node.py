@@ -174,9 +174,12 @@ class ControllerNode(LifecycleNode):
 
     # -- per sample -----------------------------------------------------------------------
     def hot(self) -> list:
-        """Subscriptions taken inline (spindle first: its phase serves the encoder sample)."""
-        return [(self.sub_spindle, self.on_spindle), (self.sub_enc, self.on_encoder),
-                (self.sub_boundary, self.on_boundary)]
+        """Subscriptions taken inline (spindle first: its phase serves the encoder sample).
+
+        The iteration boundary is not among them: it arms the index half a revolution or more
+        ahead, so the executor's spin (every 20 ms) serves it, one entity fewer in every wait.
+        """
+        return [(self.sub_spindle, self.on_spindle), (self.sub_enc, self.on_encoder)]
 
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)

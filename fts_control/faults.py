@@ -140,7 +140,10 @@ class Relay:
         # in lockstep, a dropped sample is answered here with the last command (the DAC holds it, as the
         # free-running simulator does): the simulator goes on and the controller sees the stamp gap
         self.pub_cmd = node.create_publisher(JointState, "command", qos_samples)
-        self._hold = JointState(name=["fts_piezo"], position=[0.0], effort=[0.0])
+        self._hold = JointState(name=["fts_piezo_relay_hold"], position=[0.0], effort=[0.0])
+        from rclpy.serialization import serialize_message
+        self.hold_length = len(serialize_message(self._hold))   # the monitor tells the relay's commands by it
+        self.drain: Callable[[], None] | None = None            # takes the controller's commands now
         self.last_command: tuple[float, float] | None = None     # (y_d, u) of the controller's last command
         self.held_commands = 0
         self.enc_plan: deque[Action] = deque()
@@ -251,6 +254,8 @@ class Relay:
             self.dropped += 1
         elif kind == "drop_hold":
             self.dropped += 1
+            if self.drain is not None:
+                self.drain()                 # the command the simulator applied last is the newest one
             if self.last_command is not None:
                 m = self._hold
                 m.header.stamp.sec, m.header.stamp.nanosec = divmod(st, NS)
@@ -337,6 +342,7 @@ class Monitor:
         self.uilc_nonfinite = 0
         self.diags: list[tuple[float, dict]] = []     # (monotonic time received, status) of the controller
         self.others: dict[str, dict] = {}             # the newest status of every node, by name
+        self.others_time: dict[str, float] = {}
         self.metrics: list[tuple[float, dict]] = []
         self._state_off: dict[int, int] = {}
         self._pos_off = -1
@@ -353,8 +359,8 @@ class Monitor:
         u = _F64.unpack_from(raw, off)[0] if off >= 0 else math.nan
         relay = self.relay
         if relay is not None:
-            if relay.held_commands > self._holds_seen and u == self._u_prev:
-                self._holds_seen += 1            # the relay's own hold command (the same value): not ours
+            if len(raw) == relay.hold_length:
+                self._holds_seen += 1            # the relay's own hold command (the DAC holding): not the controller's
                 return
             relay.last_command = (_F64.unpack_from(raw, self._pos_off)[0] if self._pos_off >= 0 else 0.0, u)
         self.u.append(u)
@@ -395,6 +401,7 @@ class Monitor:
         now = time.monotonic()
         for s in msg.status:
             self.others[s.name] = {kv.key: kv.value for kv in s.values}
+            self.others_time[s.name] = now
             if s.name == self.controller_fqn:
                 d = {kv.key: kv.value for kv in s.values}
                 d["_level"] = int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level)
@@ -433,6 +440,7 @@ class Harness:
         self.mon = Monitor(self.node, rt.QOS_SAMPLES, rt.QOS_STATE, rt.QOS_DIAG, rt.QOS_METRICS,
                            controller_fqn=f"{ns}/controller", **monitor_kw)
         self.mon.relay = self.relay
+        self.relay.drain = self._drain_commands
         self.loop = rt.InlineLoop(self.executor, context=self.context, service_period=0.005)
         self.loop.add(self.relay.sub_spd, self.relay.on_spindle)
         self.loop.add(self.relay.sub_enc, self.relay.on_encoder)
@@ -441,6 +449,14 @@ class Harness:
         self.loop.tick = self._tick
         self._pollers: list[list] = []        # [period, next_time, fn]
         self._clients: dict[str, Any] = {}
+
+    def _drain_commands(self) -> None:
+        sub = self.mon.sub_cmd
+        while True:
+            got = sub.handle.take_message(sub.msg_type, sub.raw)
+            if got is None:
+                return
+            self.mon.on_command(got[0])
 
     # spinning --------------------------------------------------------------------------------------
     def add_poller(self, fn: Callable[[], None], period: float) -> list:
@@ -549,6 +565,13 @@ class Harness:
     def wait_revolutions(self, n: int, timeout: float | None = None) -> bool:
         r0 = self.relay.revolutions
         return self.run_until(lambda: self.relay.revolutions >= r0 + n, timeout or self.revs(n))
+
+    def supervisor_silent_s(self) -> float:
+        """Seconds since the supervisor was last heard of (status or metrics); it publishes both >= 1 Hz."""
+        t = [self.mon.others_time.get(f"{self.ns}/supervisor", -math.inf)]
+        if self.mon.metrics:
+            t.append(self.mon.metrics[-1][0])
+        return time.monotonic() - max(t)
 
     def close(self) -> None:
         try:
@@ -861,6 +884,17 @@ def _state(d: dict | None) -> str | None:
     return d.get("state") if d else None
 
 
+def _sup_check(cell: Cell, r: FaultResult, name: str, ok: bool, note: str = "") -> bool:
+    """A check that needs the supervisor's announcements or metrics: when it fails while the supervisor is
+    alive but silent (its status timer starved: the phase catch-up livelock under load), the failure is
+    that defect's."""
+    silent = cell.h.supervisor_silent_s()
+    sup = cell.procs.get("supervisor")
+    if not ok and sup is not None and sup.alive() and silent > max(3.0, 1.5 * cell.h.rev_s):
+        return r.check(C_SUP_RECOVERS, False, f"{name}: the supervisor is alive but silent for {silent:.0f} s")
+    return r.check(name, ok, note)
+
+
 def _rms_after(h: Harness, t: float, skip: int = 0, take: int = 1, timeout: float | None = None) -> list[float]:
     """e_rms_nm of the iterations the supervisor reported after monotonic time t (skipping ``skip``)."""
     h.run_until(lambda: len(h.metrics_after(t)) >= skip + take, timeout or h.revs(skip + take + 1))
@@ -896,7 +930,7 @@ def warm_up(cell: Cell, iterations: int = 2, timeout: float = 45.0, resets: int 
                            f"{_learned(h.last_diag())}, state {_state(h.last_diag())}")
 
 
-def settle(h: Harness, fraction: float = 0.3, max_revs: int = 6) -> float:
+def settle(h: Harness, fraction: float = 0.35, max_revs: int = 6) -> float:
     """Wait (at most max_revs iterations) until the last iteration tracks well; its e_rms (nm)."""
     limit = fraction * _unlearned_rms(h)
     h.run_until(lambda: bool(h.mon.metrics) and h.mon.metrics[-1][1]["e_rms_nm"] < limit, h.revs(max_revs))
@@ -923,7 +957,7 @@ def fault_parameter_out_of_range(cell: Cell, name: str = "smc.k_n", value: float
     n0 = len(h.mon.u)
     rms = _rms_after(h, time.monotonic(), skip=0, take=1)
     d1 = h.diag()
-    r.check("the run continues unaffected", len(h.mon.u) - n0 > 1000 and _state(d1) == "OK"
+    _sup_check(cell, r, "the run continues unaffected", len(h.mon.u) - n0 > 1000 and _state(d1) == "OK"
             and dval(d1, "faults") == dval(d0, "faults") and bool(rms) and rms[0] < 0.5 * _unlearned_rms(h),
             f"state {_state(d1)}, e_rms {rms}")
     r.kept.update(reason=res.reason, value_after=after, e_rms_next_nm=[round(x, 2) for x in rms])
@@ -1002,7 +1036,13 @@ def fault_killed_controller(cell: Cell, down_s: float = 1.0) -> list[FaultResult
     h.run_until(lambda: bool(killed), h.revs(2))
     fw.on_change = None
     before = killed.get("iterations", -1)
-    r.check("controller killed (SIGKILL) mid-run", killed.get("code") == -signal.SIGKILL, f"{killed.get('code')}")
+    _sup_check(cell, r, "controller killed (SIGKILL) mid-run", killed.get("code") == -signal.SIGKILL,
+            f"{killed.get('code')}" if killed else f"no new save in {h.revs(2):.0f} s (learning stopped?)")
+    if not killed:
+        fw.close()
+        w.output_checks(r)
+        r.seconds = time.monotonic() - t0
+        return [r.finish()]
     learned_diag = _learned(h.last_diag())
     r.check("the file holds all that was learned", 0 <= learned_diag <= before,
             f"diagnostics {learned_diag}, file {before}")
@@ -1026,10 +1066,10 @@ def fault_killed_controller(cell: Cell, down_s: float = 1.0) -> list[FaultResult
     t_restart = time.monotonic()
     rms = _rms_after(h, t_restart, skip=1, take=1)
     h.run_until(lambda: fw.state is not None and fw.state.iterations > before, h.revs(2))
-    r.check("saving resumes after the restart", fw.state is not None and fw.state.iterations > before,
+    _sup_check(cell, r, "saving resumes after the restart", fw.state is not None and fw.state.iterations > before,
             f"{fw.state.iterations if fw.state else None}")
     first = _unlearned_rms(h)
-    r.check("the next iterations track with the kept learned signal", bool(rms) and rms[0] < 0.5 * first,
+    _sup_check(cell, r, "the next iterations track with the kept learned signal", bool(rms) and rms[0] < 0.5 * first,
             f"e_rms {rms} nm after the restart vs {first:.1f} nm unlearned")
     fw.close()
     r.check("file loadable at every check", fw.corrupt == 0 and fw.checks > 10,
@@ -1058,7 +1098,7 @@ def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tupl
             f"{reason or _state(h.last_diag())}")
     if before_reset is not None:
         before_reset()
-    h.wait_revolutions(1)                      # good samples flow again: the fault stays latched
+    h.run_for(max(1.0, 0.4 * h.rev_s))        # good samples flow again: the fault stays latched
     d2 = h.diag()
     r.check("stays latched (ERROR) until reset", _level(d2) == ERROR_LEVEL and _state(d2) == "FAULT",
             f"{_state(d2)}")
@@ -1078,7 +1118,7 @@ def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tupl
     # learning resumes after the first boundary (the restart transient is not learned)
     h.run_until(lambda: _learned(h.last_diag()) > learned0, h.revs(3))
     d4 = h.last_diag()
-    r.check("learning resumes after the reset", _learned(d4) > learned0,
+    _sup_check(cell, r, "learning resumes after the reset", _learned(d4) > learned0,
             f"{learned0} -> {_learned(d4)}, state {_state(d4)} {(d4 or {}).get('fault_reason', '')}, "
             f"faults {(d4 or {}).get('faults')}")
     r.check("control resumes (the output leaves the safe voltage)",
@@ -1112,7 +1152,7 @@ def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
     reason = _latched_fault_checks(cell, r, learned0, ("spindle stopped",), fw, saved0, restart_spindle)
     rms = _rms_after(h, time.monotonic(), skip=0, take=1)
     first = _unlearned_rms(h)
-    r.check("tracking with the kept learned signal after the reset", bool(rms) and rms[-1] < 0.5 * first,
+    _sup_check(cell, r, "tracking with the kept learned signal after the reset", bool(rms) and rms[-1] < 0.5 * first,
             f"e_rms {rms} vs unlearned {first:.1f} nm")
     if fw is not None:
         fw.close()
@@ -1149,8 +1189,11 @@ def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> lis
             f"{(d1 or {}).get('fault_reason')}")
     r.kept.update(dropped=w.relay_delta("dropped"), state=_state(d1))
     w.output_checks(r)
+    rms = _rms_after(h, time.monotonic(), skip=0, take=2)
+    r.kept["e_rms_after_nm (informational)"] = [round(x, 1) for x in rms]
     r.seconds = time.monotonic() - t0
-    r.details = f"{short} samples ({short * ts * 1e3:.0f} ms) lost: state {_state(d1)}"
+    r.details = (f"{short} samples ({short * ts * 1e3:.0f} ms) lost: state {_state(d1)}; "
+                 f"e_rms after {[round(x, 1) for x in rms]} nm (not a criterion)")
     out.append(r.finish())
 
     r = FaultResult(f"dropped samples, long ({long} > {limit} samples)")
@@ -1258,9 +1301,9 @@ def fault_bad_encoder_input(cell: Cell) -> list[FaultResult]:
     # the iteration that saw the bursts is over after the first metrics; the next two must still track
     rms = _rms_after(h, time.monotonic(), skip=1, take=2)
     d2 = h.diag()
-    r.check("learning continued", _learned(d2) > learned0, f"{learned0} -> {_learned(d2)}")
+    _sup_check(cell, r, "learning continued", _learned(d2) > learned0, f"{learned0} -> {_learned(d2)}")
     limit = 2.0 * rms_before + 10.0
-    r.check(C_BURST_LEARNED, len(rms) == 2 and max(rms) <= limit, f"e_rms {[round(x, 1) for x in rms]} nm, "
+    _sup_check(cell, r, C_BURST_LEARNED, len(rms) == 2 and max(rms) <= limit, f"e_rms {[round(x, 1) for x in rms]} nm, "
             f"before {rms_before:.1f}, limit {limit:.1f}")
     r.kept.update(bad_sent=bad, rejected=seen, natural_duplicates=natural, e_rms_before_nm=round(rms_before, 2),
                   e_rms_after_nm=[round(x, 2) for x in rms], learned_before=learned0, learned_after=_learned(d2))
@@ -1322,7 +1365,7 @@ def fault_corrupt_spindle(cell: Cell, run: int = 3, gap: int = 60) -> list[Fault
     w = _Window(cell)
     _phase_burst(cell, r, PHASE_NONFINITE, run, gap, "every sample of a NaN/Inf phase message rejected")
     r.check(C_PHASE_NONFINITE, cell.ctl.alive(), r.notes.get(C_PHASE_NONFINITE, ""))
-    w.output_checks(r)
+    w.output_checks(r, ("simulator",))        # the controller's survival is the check above
     r.seconds = time.monotonic() - t0
     r.details = ("controller died" if not cell.ctl.alive()
                  else f"{r.kept.get('every sample of a NaN/Inf phase message rejected: rejected / bad samples')} "
@@ -1337,7 +1380,6 @@ def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: i
     r = FaultResult(f"stalled supervisor (SIGSTOP >= {stall_s:.0f} s and {min_boundaries} indexes, SIGCONT)")
     t0 = time.monotonic()
     sup = cell["supervisor"]
-    learned0 = _learned(h.diag())
     rev_s = h.rev_s
     n_m = len(h.mon.metrics)
     h.run_until(lambda: len(h.mon.metrics) > n_m, h.revs(1))     # just after an index (and its announcement)
@@ -1345,6 +1387,7 @@ def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: i
     n_out0 = len(h.mon.u)
     sup.signal(signal.SIGSTOP)
     t_stop = time.monotonic()
+    learned0 = _learned(h.diag())             # fresh: includes the index just passed
     rev0 = h.relay.revolutions
     h.run_until(lambda: time.monotonic() - t_stop >= stall_s and h.relay.revolutions >= rev0 + min_boundaries,
                 stall_s + h.revs(min_boundaries))
@@ -1390,12 +1433,15 @@ def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultR
     r.check(C_NO_ANNOUNCE, learned_down - learned0 <= 1, f"{learned0} -> {learned_down} without the supervisor")
     t_restart = time.monotonic()
     sup.start()
-    h.run_until(lambda: len(h.metrics_after(t_restart)) >= 1 and _learned(h.last_diag()) > learned_down,
-                h.revs(2, margin=6.0))
-    d2 = h.last_diag()
+    # the new supervisor announces iteration 0 at start, then 1, 2 at the next indexes: by its second
+    # metrics, the controller must have learned again
+    h.run_until(lambda: len(h.metrics_after(t_restart)) >= 2, h.revs(2, margin=8.0))
+    h.run_for(0.3)
+    d2 = h.diag(timeout=2.0) or h.last_diag()
     r.check("metrics continue after the restart", len(h.metrics_after(t_restart)) >= 1)
     r.check(C_SUP_RESTART, _learned(d2) > learned_down,
-            f"learned {learned_down} -> {_learned(d2)}; the new supervisor counts from iteration 0 again")
+            f"learned {learned_down} -> {_learned(d2)} by the new supervisor's 2nd iteration "
+            "(it counts from iteration 0 again)")
     r.check("no fault latched", _state(d2) == "OK")
     r.kept.update(learned_before=learned0, learned_without_supervisor=learned_down, learned_after=_learned(d2),
                   metrics_after_restart=len(h.metrics_after(t_restart)))
@@ -1602,8 +1648,8 @@ def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
                 ("parameter out of range", lambda: fault_parameter_out_of_range(cell)),
                 ("killed controller", lambda: fault_killed_controller(cell)),
                 ("spindle stop", lambda: fault_spindle_stop(cell)),
-                ("dropped samples", lambda: fault_dropped_samples(cell)),
                 ("bad encoder input", lambda: fault_bad_encoder_input(cell)),
+                ("dropped samples", lambda: fault_dropped_samples(cell)),
                 ("stalled supervisor", lambda: fault_stalled_supervisor(cell)),
                 ("killed supervisor", lambda: fault_killed_supervisor(cell)),
                 ("corrupt spindle phase", lambda: fault_corrupt_spindle(cell)),

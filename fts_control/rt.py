@@ -164,6 +164,9 @@ class InlineLoop:
         self._subs: list[tuple[Any, Callable[[Any], None]]] = []
         self._ws = None
         self.tick: Callable[[float], float | None] | None = None   # returns seconds until next deadline
+        #: a reader off the critical path (the supervisor) wakes at most this often, taking a batch
+        #: each time: fewer wake-ups on a machine with fewer cores than processes
+        self.min_period = 0.0
 
     def add(self, sub, handler: Callable[[Any], None]) -> None:
         self._subs.append((sub, handler))
@@ -209,7 +212,14 @@ class InlineLoop:
                 nxt = self.tick(time.monotonic())
                 if nxt is not None:
                     wait = min(wait, max(nxt, 0.0))
-            self.poll(wait)
+            if self.min_period:
+                t_woke = time.monotonic()
+                self.poll(wait)
+                rest = self.min_period - (time.monotonic() - t_woke)
+                if rest > 0:
+                    time.sleep(rest)
+            else:
+                self.poll(wait)
             now = time.monotonic()
             if now - last_service >= self.service_period:
                 last_service = now
@@ -308,6 +318,7 @@ def run_node(label: str, make: Callable[[], Any], argv: list[str] | None = None,
             for sub, handler in node.hot():
                 loop.add(sub, handler)
             loop.tick = getattr(node, "tick", None)
+            loop.min_period = getattr(node, "min_period", 0.0)
             if prepare is not None:
                 rc = prepare(node, ex)
                 if rc is not None:

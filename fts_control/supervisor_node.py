@@ -49,6 +49,8 @@ class SupervisorNode(Node):
         self.p = rt.declare_parameters(self, ["supervisor"])
         self.path = reference.build(self.p)
         self.print_table = print_table
+        # off the lockstep path: as its own process it takes the encoder in batches (fewer wake-ups)
+        self.min_period = 0.002
         self.pub_boundary = self.create_publisher(JointState, "iteration_boundary", rt.QOS_LATCHED)
         self.pub_metrics = self.create_publisher(JointState, "metrics", rt.QOS_METRICS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)

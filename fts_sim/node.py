@@ -80,6 +80,11 @@ class SimulatorNode(Node):
         k = plant.k
         self.k = k
         t_ns = k * self.ts_ns
+        # the encoder goes first: it is what the controller answers; the slower topics follow
+        # (receivers extrapolate the phase from the previous spindle message, exact at constant speed)
+        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
+        self.pub_enc.publish(self._enc_bytes)
+        self._sent_at = time.monotonic()
         sp = plant.spindle
         if k % self.spindle_div == 0:
             m = self._spd
@@ -90,9 +95,6 @@ class SimulatorNode(Node):
         if k % self.clock_div == 0:
             rt.set_stamp(self._clk.clock, t_ns)
             self.pub_clock.publish(self._clk)
-        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
-        self.pub_enc.publish(self._enc_bytes)
-        self._sent_at = time.monotonic()
 
     def on_command(self, raw: bytes) -> None:
         got = self._cmd.unpack(raw)
