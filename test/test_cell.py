@@ -4,6 +4,7 @@ Three nodes as separate processes on an isolated domain, and again composed in o
 process; the test process listens to the ``metrics`` topic as any tool would.
 """
 import math
+import time
 
 import pytest
 
@@ -114,3 +115,40 @@ def test_tool_path_switched_at_a_boundary_and_back():
     assert rms[7] < 0.7 * rms[5], rms           # and it learns
     # back to the sine (requested in 7, switched in at 9): it resumes from what was learned for it
     assert rms[8] < 0.5 * rms[0], rms
+
+
+def test_parameters_and_services_answer_during_a_run():
+    """ros2 param set and the services while the cell runs at full speed (composed, one thread)."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import SetBool
+    from fts_control import rt
+    env = isolated_env()
+    probe = Probe(env)
+    got = {}
+    probe.node.create_subscription(JointState, "/axis_p/metrics",
+                                   lambda m: got.setdefault(int(m.position[0]), dict(zip(m.name, m.position))),
+                                   rt.QOS_METRICS)
+    cell = start("fts_control.cell", ["--iterations", "8", "--namespace", "axis_p"], env)
+    try:
+        assert probe.spin_until(lambda: 2 in got, 60)
+        t0 = time.monotonic()
+        req = SetParameters.Request(parameters=[Parameter(name="smc.k_n", value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=1400.0))])
+        ok = probe.call(SetParameters, "/axis_p/controller/set_parameters", req, timeout=10).results[0]
+        req.parameters[0].value.double_value = -1.0
+        bad = probe.call(SetParameters, "/axis_p/controller/set_parameters", req, timeout=10).results[0]
+        frz = probe.call(SetBool, "/axis_p/controller/set_learning", SetBool.Request(data=False), timeout=10)
+        answered = time.monotonic() - t0
+        assert ok.successful and not bad.successful and "smc.k_n" in bad.reason
+        assert frz.success
+        running = 7 not in got                      # the run was still going when they answered
+        probe.spin_until(lambda: 8 in got, 60)
+        cell.communicate(timeout=30)
+    finally:
+        stop(cell)
+        probe.close()
+    assert running and answered < 5.0
+    rms = [got[i]["e_rms_true_nm"] for i in range(1, 9)]
+    assert rms[-1] < 100.0, rms                     # frozen learning keeps playing the learned signal
