@@ -19,7 +19,7 @@ from pathlib import Path
 TOPICS = [
     ("encoder", "sensor_msgs/msg/JointState", "QOS_SAMPLES"),
     ("command", "sensor_msgs/msg/JointState", "QOS_SAMPLES"),
-    ("spindle", "sensor_msgs/msg/JointState", "QOS_STATE"),
+    ("spindle", "sensor_msgs/msg/JointState", "QOS_PHASE"),
     ("controller_state", "sensor_msgs/msg/JointState", "QOS_STATE"),
     ("iteration_boundary", "sensor_msgs/msg/JointState", "QOS_LATCHED"),
     ("metrics", "sensor_msgs/msg/JointState", "QOS_METRICS"),

@@ -75,12 +75,15 @@ class Controller:
         self.yd = 0.0
         self.e = 0.0
         self.u_ilc = 0.0
+        self._j = -1
 
     def amend_output(self, u: float) -> None:
         """An outer limiter (fts_control.safety) sent ``u`` instead of this sample's command."""
         self.observer.amend(self.u, u)
         self.u = u
         self.law.hold = True
+        if self.ilc is not None and self._j >= 0:
+            self.ilc.unrecord(self._j)  # its error is the limiter's, not the law's
 
     def reset_learning(self) -> None:
         if self.ilc is not None:
@@ -94,8 +97,12 @@ class Controller:
             self.law.adapt = active
 
     def arm(self) -> None:
-        """Allow the next boundary to learn (the supervisor announced it)."""
-        self._armed += 1
+        """Allow the next boundary to learn (the supervisor announced it).
+
+        Arming does not accumulate: announcements that came while nothing learned (a fault,
+        a stall) must not let later, unannounced boundaries learn.
+        """
+        self._armed = 1
 
     @property
     def eta_hat(self) -> float:
@@ -169,7 +176,6 @@ class Controller:
             self.boundary()
         if ilc is not None:
             j = ilc.bin(theta)
-            ilc.record(j, e)
             ui = ilc.u[j]
             self.u_ilc = ui
             u += ui * self.inv_b
@@ -182,6 +188,9 @@ class Controller:
             self.law.hold = True
         else:
             self.law.hold = False
+            if ilc is not None:
+                ilc.record(j, e)        # a clamped sample's error is not the law's: not learned from
+                self._j = j
         self.u = u
         self.observer.commit(u)
         return u

@@ -68,7 +68,7 @@ class ControllerNode(LifecycleNode):
         self.pub_state = self.create_publisher(JointState, "controller_state", rt.QOS_STATE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)
         self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES, raw=True)
-        self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_STATE)
+        self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_PHASE)
         self.sub_boundary = self.create_subscription(JointState, "iteration_boundary", self.on_boundary,
                                                      rt.QOS_LATCHED)
         self.sub_active_path = self.create_subscription(String, "active_tool_path", self.on_active_path,
@@ -91,6 +91,7 @@ class ControllerNode(LifecycleNode):
         self.samples = 0
         self.no_phase = 0
         self.last_boundary = -1
+        self._last_boundary_key: tuple[int, int] | None = None
         self.loaded_iterations = 0
         self.persistence_note = ""
         self.config_error = ""
@@ -251,8 +252,13 @@ class ControllerNode(LifecycleNode):
         """The supervisor announced iteration n: arm learning at the next spindle index."""
         values = dict(zip(msg.name, msg.position))
         n = int(values.get("iteration", -1))
-        if n <= self.last_boundary or self.core is None:
-            return
+        key = (n, rt.stamp_ns(msg.header.stamp))
+        if key == self._last_boundary_key or self.core is None:
+            return                                   # the same announcement again (latched re-delivery)
+        if n <= self.last_boundary:
+            self.get_logger().warning(f"iteration boundary {n} after {self.last_boundary}: "
+                                      "the supervisor restarted, following it")
+        self._last_boundary_key = key
         self.last_boundary = n
         if values.get("learn", 1.0) > 0.5:
             self.core.arm()

@@ -1,13 +1,13 @@
 """The fault campaign's report: every fault of the list injected into a running cell over real DDS.
 
-    python -m fts_control.fault_report [--quick] [--json-only]
+    python -m fts_control.fault_report [--quick] [--details FILE] [--domain N]
 
 Runs :func:`fts_control.faults.run_campaign` (simulator, controller and supervisor as
 processes on a private ROS domain, this host only; a fault-injecting relay and a
 monitor in this process) and prints one line per fault (name, injected, survived,
 bad inputs tried, what was kept or what failed), then the totals.  The last line is
 one JSON object: faults_injected, faults_survived, bad_inputs, out_of_range_outputs,
-iterations_lost (plus slew_violations, failed, seconds).
+iterations_lost (plus slew_violations, not_survived, seconds).
 """
 from __future__ import annotations
 

@@ -2,33 +2,40 @@
 
 Used by ``python -m fts_control.fault_report`` and by ``test/test_faults.py``.
 
-The cell's three nodes run as their own processes on a private ROS domain; the
-controller is started with ``-r encoder:=encoder_in -r spindle:=spindle_in``, and
-this process (:class:`Harness`, one rclpy context, one thread) sits in between:
+The cell's three nodes run as their own processes on a private ROS domain (localhost
+only); the controller is started with ``-r encoder:=encoder_in -r spindle:=spindle_in``
+and this process (:class:`Harness`: one rclpy context, one thread, the same inline
+WaitSet loop as the nodes) sits in between:
 
-* :class:`Relay` forwards ``encoder`` -> ``encoder_in`` and ``spindle`` ->
-  ``spindle_in`` (serialized bytes, untouched) and, on command, drops samples
-  (a count, or everything for a wall-clock time), replaces y by NaN / Inf / a huge
-  value, duplicates a sample, re-sends an older one (out-of-order stamp), or
-  corrupts theta / omega of spindle messages.  It also models the controller's
-  input guard, so that the number of rejections to expect is known exactly
-  (the simulator's own re-publications of an unanswered sample are duplicates
-  too, counted as ``natural_duplicates``);
-* :class:`Monitor` checks every ``command`` the controller publishes: finite,
-  within [u_min, u_max], and never more than ``safety.slew_rate * sample_time``
-  (+ 1e-9 V) from the previous one; it watches ``controller_state`` (eta_hat <=
-  asmc.eta_max, finite u_ILC), ``/diagnostics`` (the controller's status) and
-  ``metrics`` (the supervisor's per-iteration errors).
+* :class:`Relay` forwards ``encoder`` -> ``encoder_in`` and ``spindle`` -> ``spindle_in``
+  (serialized bytes, untouched) and, on command, drops samples (a count, or everything
+  for a wall-clock time), replaces y by NaN / Inf / a huge value, duplicates a sample,
+  re-sends an older one (out-of-order stamp), or corrupts theta / omega of spindle
+  messages.  It models the controller's input guard, so the number of rejections to
+  expect is known exactly (the simulator's own re-publications of an unanswered sample
+  are duplicates too: ``natural_duplicates``).  In lockstep a dropped sample can be
+  answered by the relay with the last command (``drop_hold``): the DAC holds it, as the
+  free-running simulator does, the simulator goes on and the controller sees the gap;
+* :class:`Monitor` checks every ``command`` the controller publishes: finite, within
+  [u_min, u_max], never more than ``safety.slew_rate * sample_time`` (+ 1e-9 V) from the
+  previous one; it watches ``controller_state`` (eta_hat <= asmc.eta_max, u_ILC finite),
+  ``/diagnostics`` and ``metrics`` (the supervisor's per-iteration errors).
 
-Every fault is a function ``fault_*(cell) -> list[FaultResult]``; a result
-records what was injected, whether it was survived (every check passed), the bad
-inputs tried, and what was kept.  The nodes and the core are not changed.
+Every fault is a function ``fault_*(cell) -> list[FaultResult]``; a result records what
+was injected, the checks (survived = all passed), the bad inputs tried and what was kept.
+Checks that fail with the nodes as they are name a defect in :data:`KNOWN_ISSUES`.
+
+Why lockstep: free-running at 10 kHz (``mode:=free_running``, watchdog on the wall
+clock) does not run on a 2-core host: the controller answers late, loses samples from
+its queue and latches "missing samples" / "stale" within 1-2 s without any fault
+injected (measured, also at 5 kHz).  :class:`Cell` still takes ``mode="free_running"``
+(``fault_dropped_samples`` then just drops); the campaign runs the wall-clock watchdog
+on a lockstep cell instead (``time_base="wall"``: the encoder stream stops).
 """
 from __future__ import annotations
 
 import bisect
 import itertools
-import json
 import math
 import os
 import re
@@ -603,16 +610,20 @@ class Proc:
         self.logdir = logdir
         self.generation = 0
         self.popen: subprocess.Popen | None = None
+        self.started: list[subprocess.Popen] = []        # every process this Proc started (all are stopped)
         self.log_path: Path | None = None
         self.logs: list[Path] = []
 
     def start(self) -> None:
+        if self.alive():
+            raise RuntimeError(f"{self.name} is still running (pid {self.pid})")
         self.generation += 1
         self.log_path = self.logdir / f"{self.name}.{self.generation}.log"
         self.logs.append(self.log_path)
         with open(self.log_path, "wb") as f:
             self.popen = subprocess.Popen([sys.executable, "-m", self.module] + self.args, env=self.env,
                                           cwd=str(ROOT), stdout=f, stderr=subprocess.STDOUT)
+        self.started.append(self.popen)
 
     @property
     def pid(self) -> int:
@@ -634,9 +645,16 @@ class Proc:
         return self.popen.wait(timeout=10) if self.popen else -1
 
     def stop(self, timeout: float = 10.0) -> int | None:
+        for old in self.started:
+            if old is not self.popen and old.poll() is None:
+                self._stop_one(old, timeout)
         p = self.popen
         if p is None:
             return None
+        return self._stop_one(p, timeout)
+
+    @staticmethod
+    def _stop_one(p: subprocess.Popen, timeout: float) -> int | None:
         if p.poll() is None:
             try:
                 os.kill(p.pid, signal.SIGCONT)
@@ -774,10 +792,10 @@ C_SUP_RECOVERS = "supervisor recovers after SIGCONT (metrics and announcements c
 C_SUP_RESTART = "learning resumes once the restarted supervisor announces boundaries"
 C_NO_ANNOUNCE = "learning stopped while no boundary was announced"
 KNOWN_ISSUES = {
-    C_YAML: "controller_node.main: rclpy.init raises RCLError on an unparsable --params-file (exit 1, traceback)",
+    C_YAML: "rt.run_node: rclpy.init raises RCLError on an unparsable --params-file (exit 1, traceback)",
     C_PHASE_RANGE: "spindle_phase.PhaseTracker.at wraps an out-of-range theta into [0, 2 pi): accepted, wrong bin",
     C_PHASE_NONFINITE: "spindle_phase.wrap raises on a NaN/Inf theta or omega: the controller process dies",
-    C_BURST_LEARNED: "safety.SafeController: the open-loop transient after held samples is learned by the ILC",
+    C_BURST_LEARNED: "safety.SafeController: the transient after held / lost samples is learned by the ILC",
     C_SUP_RECOVERS: "rt.SpindleInput.theta_at waits 20 ms for each sample older than its phase history: livelock",
     C_SUP_RESTART: "controller_node.on_boundary ignores iteration numbers <= the last one: a restarted supervisor",
     C_NO_ANNOUNCE: "controller.Controller.arm counts up while the controller is not stepped (faults): learns unarmed",
@@ -893,6 +911,15 @@ def _sup_check(cell: Cell, r: FaultResult, name: str, ok: bool, note: str = "") 
     if not ok and sup is not None and sup.alive() and silent > max(3.0, 1.5 * cell.h.rev_s):
         return r.check(C_SUP_RECOVERS, False, f"{name}: the supervisor is alive but silent for {silent:.0f} s")
     return r.check(name, ok, note)
+
+
+def _ensure_ok(cell: Cell, what: str) -> None:
+    """Before a fault on a wall-clock cell: a fault latched by a stall of the host itself is reset (noted)."""
+    d = cell.h.diag()
+    if _state(d) == "FAULT":
+        cell.notes.append(f"before {what}: reset a fault not injected: {d.get('fault_reason')}")
+        cell.h.trigger("controller/reset_fault")
+        cell.h.diag(pred=lambda d: _state(d) == "OK")
 
 
 def _rms_after(h: Harness, t: float, skip: int = 0, take: int = 1, timeout: float | None = None) -> list[float]:
@@ -1088,14 +1115,25 @@ def fault_killed_controller(cell: Cell, down_s: float = 1.0) -> list[FaultResult
 
 
 def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple[str, ...],
-                          fw: FileWatch | None = None, saved0: bytes | None = None,
-                          before_reset: Callable[[], None] | None = None) -> str:
-    """ERROR naming the fault; latched; learning frozen; output at the safe voltage; ~/reset_fault; resumes."""
+                          fw: FileWatch | None = None, before_reset: Callable[[], None] | None = None) -> str:
+    """ERROR naming the fault; latched; learning frozen; output at the safe voltage; ~/reset_fault; resumes.
+
+    What is frozen is what the controller held when the fault latched (the first ERROR status):
+    a boundary just before the trip may still have learned (``learned0`` is from before the fault).
+    """
     h = cell.h
     d1 = h.diag(timeout=6.0, pred=lambda d: _level(d) == ERROR_LEVEL)
     reason = (d1 or {}).get("fault_reason", "")
     r.check("ERROR on /diagnostics naming the fault", d1 is not None and any(wd in reason for wd in words),
             f"{reason or _state(h.last_diag())}")
+    if d1 is not None:
+        r.kept["learned_before_fault"] = learned0
+        learned0 = _learned(d1)
+    saved0 = None
+    if fw is not None:
+        h.run_for(0.2)                        # a save submitted just before the trip reaches the disk
+        fw.poll()
+        saved0 = fw.data
     if before_reset is not None:
         before_reset()
     h.run_for(max(1.0, 0.4 * h.rev_s))        # good samples flow again: the fault stays latched
@@ -1113,8 +1151,8 @@ def _latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tupl
     i_reset = len(h.mon.u)
     res = h.trigger("controller/reset_fault")
     r.check("~/reset_fault clears it", res.success, res.message)
-    d3 = h.diag(pred=lambda d: _state(d) != "FAULT")
-    r.check("state OK after the reset", _state(d3) == "OK", f"{_state(d3)}")
+    d3 = h.diag(pred=lambda d: _state(d) == "OK")          # (WAITING until the first sample after the reset)
+    r.check("state OK after the reset", _state(d3) == "OK", f"{_state(h.last_diag())}")
     # learning resumes after the first boundary (the restart transient is not learned)
     h.run_until(lambda: _learned(h.last_diag()) > learned0, h.revs(3))
     d4 = h.last_diag()
@@ -1135,9 +1173,6 @@ def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
     t0 = time.monotonic()
     learned0 = _learned(h.diag())
     fw = FileWatch(h, cell.persistence_path) if cell.persistence_path else None
-    if fw is not None:
-        fw.poll()
-    saved0 = fw.data if fw else None
     w = _Window(cell)
     res = h.set_parameter("simulator", "spindle.rpm", 0.0)
     r.check("spindle stopped (SetParameters accepted)", res.successful, res.reason)
@@ -1149,7 +1184,7 @@ def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
                 f"last {tail[-3:]}")
         res2 = h.set_parameter("simulator", "spindle.rpm", 120.0)
         r.check("spindle restarted", res2.successful, res2.reason)
-    reason = _latched_fault_checks(cell, r, learned0, ("spindle stopped",), fw, saved0, restart_spindle)
+    reason = _latched_fault_checks(cell, r, learned0, ("spindle stopped",), fw, restart_spindle)
     rms = _rms_after(h, time.monotonic(), skip=0, take=1)
     first = _unlearned_rms(h)
     _sup_check(cell, r, "tracking with the kept learned signal after the reset", bool(rms) and rms[-1] < 0.5 * first,
@@ -1159,7 +1194,8 @@ def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
     r.kept.update(e_rms_after_reset_nm=[round(x, 2) for x in rms])
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
-    r.details = (f"latched '{reason[:38]}', {SAFE_VOLTAGE} V held, learning frozen at {learned0} "
+    r.details = (f"latched '{reason[:38]}', {SAFE_VOLTAGE} V held, learning frozen at "
+                 f"{r.kept.get('learned_while_faulted')} "
                  f"(file unchanged), reset: e_rms {[round(x, 1) for x in rms]} nm")
     return [r.finish()]
 
@@ -1178,6 +1214,8 @@ def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> lis
     out = []
     r = FaultResult(f"dropped samples, short ({short} < {limit} samples)")
     t0 = time.monotonic()
+    if cell.time_base == "wall":
+        _ensure_ok(cell, r.name)
     d0 = h.diag()
     w = _Window(cell)
     h.relay.inject(Action(kind, short))
@@ -1198,6 +1236,8 @@ def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> lis
 
     r = FaultResult(f"dropped samples, long ({long} > {limit} samples)")
     t0 = time.monotonic()
+    if cell.time_base == "wall":
+        _ensure_ok(cell, r.name)
     learned0 = _learned(h.diag())
     w = _Window(cell)
     h.relay.inject(Action(kind, long))
@@ -1218,6 +1258,7 @@ def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 0.6) -
     WATCHDOG_TIMEOUT = cell.watchdog_timeout  # noqa: N806
     r = FaultResult(f"encoder samples stop, short ({short_s * 1e3:.0f} ms < {WATCHDOG_TIMEOUT * 1e3:.0f} ms)")
     t0 = time.monotonic()
+    _ensure_ok(cell, r.name)
     d0 = h.diag()
     w = _Window(cell)
     h.relay.drop_for(short_s)
@@ -1234,6 +1275,7 @@ def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 0.6) -
 
     r = FaultResult(f"encoder samples stop, long ({long_s:.1f} s > {WATCHDOG_TIMEOUT * 1e3:.0f} ms)")
     t0 = time.monotonic()
+    _ensure_ok(cell, r.name)
     learned0 = _learned(h.diag())
     w = _Window(cell)
     n0 = len(h.mon.u)
@@ -1421,10 +1463,12 @@ def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultR
     r = FaultResult("killed supervisor (SIGKILL, restart)")
     t0 = time.monotonic()
     sup = cell["supervisor"]
-    learned0 = _learned(h.diag())
+    n_m = len(h.mon.metrics)
+    h.run_until(lambda: len(h.mon.metrics) > n_m, h.revs(1))     # just after an index (and its announcement)
     w = _Window(cell)
     n_out0 = len(h.mon.u)
     code = sup.kill9()
+    learned0 = _learned(h.diag())             # fresh: includes the index just passed
     r.check("supervisor killed", code == -signal.SIGKILL, f"exit {code}")
     h.wait_revolutions(down_boundaries)
     d1 = h.diag()

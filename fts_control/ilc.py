@@ -94,6 +94,9 @@ class IlcMemory:
         self._trace[j] = e
         self._seen[j] = True
 
+    def unrecord(self, j: int) -> None:
+        self._seen[j] = False
+
     def clear_trace(self) -> None:
         self._trace = [0.0] * self.n
         self._seen = [False] * self.n

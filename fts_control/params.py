@@ -292,8 +292,12 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def validate(values: Mapping[str, Any], source: str = "parameters") -> dict[str, Any]:
-    """Check names and ranges; return a complete, typed parameter dict."""
+def validate(values: Mapping[str, Any], source: str = "parameters",
+             declared: set[str] | None = None) -> dict[str, Any]:
+    """Check names and ranges; return a complete, typed parameter dict.
+
+    ``declared``: the names a node has; rules between parameters apply only among those.
+    """
     out = defaults()
     for name, value in values.items():
         spec = SPEC_BY_NAME.get(name)
@@ -303,22 +307,28 @@ def validate(values: Mapping[str, Any], source: str = "parameters") -> dict[str,
             out[name] = spec.check(value)
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}") from None
-    check_consistency(out)
+    try:
+        check_consistency(out, declared)
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}") from None
     return out
 
 
-def check_consistency(p: Mapping[str, Any]) -> None:
-    """Rules that tie parameters together."""
+def check_consistency(p: Mapping[str, Any], declared: set[str] | None = None) -> None:
+    """Rules that tie parameters together (among the ``declared`` ones, if given)."""
+
+    def has(*names: str) -> bool:
+        return declared is None or all(n in declared for n in names)
     if p["u_min"] >= p["u_max"]:
         raise ParameterError(f"parameter 'u_min' ({p['u_min']}) must be below 'u_max' ({p['u_max']})")
     n = len(p["reference.harmonic_orders"])
     if len(p["reference.harmonic_amplitudes"]) != n or len(p["reference.harmonic_phases"]) != n:
         raise ParameterError("parameters 'reference.harmonic_orders', 'reference.harmonic_amplitudes' and "
                              "'reference.harmonic_phases' must have the same length")
-    if not p["u_min"] <= p["safety.safe_voltage"] <= p["u_max"]:
+    if has("safety.safe_voltage") and not p["u_min"] <= p["safety.safe_voltage"] <= p["u_max"]:
         raise ParameterError(f"parameter 'safety.safe_voltage' ({p['safety.safe_voltage']}) must lie in "
                              f"[u_min, u_max] = [{p['u_min']}, {p['u_max']}]")
-    if p["safety.watchdog_timeout"] < p["sample_time"]:
+    if has("safety.watchdog_timeout") and p["safety.watchdog_timeout"] < p["sample_time"]:
         raise ParameterError(f"parameter 'safety.watchdog_timeout' ({p['safety.watchdog_timeout']}) must be at "
                              f"least one sample_time ({p['sample_time']})")
     if len(p["multi_freq.orders"]) != len(p["multi_freq.amplitudes"]):

@@ -33,7 +33,10 @@ from . import params as P
 #: (supervisor, a recorder on a busy machine) rides out a stall without losing samples
 QOS_SAMPLES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-#: spindle phase, controller state: reliable, shallow
+#: spindle phase: reliable, as deep in time as the samples (1 s at 1 kHz)
+QOS_PHASE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: controller state: reliable, shallow
 QOS_STATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 #: iteration boundaries: reliable and latched (a late or restarted controller gets the last one)
@@ -93,12 +96,13 @@ def declare_parameters(node: Node, roles: Iterable[str], errors: list[str] | Non
             param = node.declare_parameter(spec.name, spec.default, _descriptor(spec), ignore_override=True)
         value = param.value
         values[spec.name] = list(value) if spec.kind is list else value
+    node._fts_declared = set(values)   # the rules between parameters apply among these
     if faults:
         if errors is None:
             raise P.ParameterError("; ".join(faults))
         errors.extend(faults)
     try:
-        return P.validate(values, source=f"node {node.get_fully_qualified_name()}")
+        return P.validate(values, source=f"node {node.get_fully_qualified_name()}", declared=set(values))
     except P.ParameterError as exc:
         if errors is None:
             raise
@@ -114,7 +118,7 @@ def current_values(node: Node, roles: Iterable[str]) -> dict[str, Any]:
         if spec.node in roles:
             v = node.get_parameter(spec.name).value
             values[spec.name] = list(v) if spec.kind is list else v
-    return P.validate(values, source=f"node {node.get_fully_qualified_name()}")
+    return P.validate(values, source=f"node {node.get_fully_qualified_name()}", declared=set(values))
 
 
 def live_parameter_guard(node: Node, current: dict[str, Any],
@@ -136,7 +140,7 @@ def live_parameter_guard(node: Node, current: dict[str, Any],
             except P.ParameterError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
         try:
-            P.check_consistency(proposed)
+            P.check_consistency(proposed, getattr(node, "_fts_declared", None))
             apply(proposed)
         except (P.ParameterError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
@@ -284,6 +288,8 @@ class SpindleInput:
                 self.on_message(got[0])
             if self._ok(t_ns):
                 return self.tracker.at(t_ns)
+            if self.tracker.newest_ns > t_ns:
+                return None         # newer phase is here, none for this sample: waiting will not bring it
             wait_one(sub, self.context, 0.001)
         return None
 
@@ -304,8 +310,16 @@ def run_node(label: str, make: Callable[[], Any], argv: list[str] | None = None,
     before the loop; ``finish`` runs after it unless rclpy was shut down (SIGINT).  A SIGINT
     at any moment ends the process with exit code 0.
     """
+    args = list(argv if argv is not None else sys.argv)
     try:
-        rclpy.init(args=argv if argv is not None else sys.argv)
+        for i, a in enumerate(args[:-1]):       # a malformed file: our message, not rcl's traceback
+            if a == "--params-file":
+                P.read_yaml(args[i + 1])
+        rclpy.init(args=args)
+    except (P.ParameterError, Exception) as exc:  # noqa: BLE001 - rcl's RCLError for what it refuses
+        print(f"{label}: {exc}", file=sys.stderr)
+        return 2
+    try:
         try:
             try:
                 node = make()

@@ -361,6 +361,8 @@ class SafeController:
         self._learning_before: bool | None = None
         self._resume_at: int | None = None
         self._t_out = -INF              # now_s of the last output
+        self._last_good_stamp = -1
+        self._gap_ns = int(1.5 * self.ts * 1e9)
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any], controller: Any = None) -> SafeController:
@@ -389,10 +391,15 @@ class SafeController:
         if wd.faulted:
             return self._fault_output(self.limiter.du)
         lim = self.limiter
+        ctrl = self.controller
         if not good:
             self.held += 1
             return lim.u
-        ctrl = self.controller
+        if self._last_good_stamp >= 0 and stamp_ns - self._last_good_stamp > self._gap_ns:
+            # samples were lost or rejected in their slot: the held output left a transient that is
+            # not the plant's repeatable behaviour, so this iteration is not learned from
+            self._pause_learning()
+        self._last_good_stamp = stamp_ns
         uc = ctrl.step(y, theta, omega)
         self.steps += 1
         u = lim.limit(uc)
@@ -420,6 +427,14 @@ class SafeController:
         if faulted:
             return self._fault_output(self.limiter.slew_rate * dt)
         return self.limiter.u
+
+    def _pause_learning(self) -> None:
+        """Stop learning until one whole iteration after this one has passed."""
+        ctrl = self.controller
+        if self._learning_before is None:
+            self._learning_before = bool(ctrl.learning)
+        ctrl.set_learning(False)
+        self._resume_at = ctrl.boundaries + 1
 
     def _on_limited(self, uc: float, u: float, now_s: float) -> None:
         ctrl = self.controller
@@ -472,6 +487,7 @@ class SafeController:
             return False
         self.watchdog.reset()
         self.guard.restart()
+        self._last_good_stamp = -1
         self._in_fault = False
         ctrl = self.controller
         law = ctrl.law

@@ -63,6 +63,7 @@ class PhaseTracker:
     def at(self, t_ns: int) -> float:
         """theta at t_ns (rad, [0, 2 pi)) from the current message (call select first)."""
         dt = (t_ns - self.t_ns) * 1e-9
-        if dt == 0.0:
-            return self.theta
-        return wrap(self.theta + self.omega * dt)
+        theta, omega = self.theta, self.omega
+        if dt == 0.0 or not (0.0 <= theta < TWO_PI) or not math.isfinite(omega):
+            return theta            # a bad phase value is passed on as it is: the receiver's guard rejects it
+        return wrap(theta + omega * dt)

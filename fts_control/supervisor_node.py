@@ -56,7 +56,7 @@ class SupervisorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)
         self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, rt.QOS_SAMPLES, raw=True)
         self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
-        self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_STATE)
+        self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, rt.QOS_PHASE)
         self.spindle = rt.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
         # tool paths handed over by the CNC, switched in at an index for controller and supervisor alike
         self.sub_tool_path = self.create_subscription(String, "tool_path", self.on_tool_path, rt.QOS_LATCHED)
@@ -108,7 +108,7 @@ class SupervisorNode(Node):
             if not pos:
                 return
         theta = self.spindle.theta_at(t_ns)
-        if theta is None:
+        if theta is None or not 0.0 <= theta < 2 * PI:
             self.no_phase += 1
             return
         k = t_ns // self.ts_ns

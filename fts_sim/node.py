@@ -46,7 +46,7 @@ class SimulatorNode(Node):
         self.max_samples = self.p["max_samples"]
 
         self.pub_enc = self.create_publisher(JointState, "encoder", rt.QOS_SAMPLES)
-        self.pub_spindle = self.create_publisher(JointState, "spindle", rt.QOS_STATE)
+        self.pub_spindle = self.create_publisher(JointState, "spindle", rt.QOS_PHASE)
         self.pub_clock = self.create_publisher(Clock, "/clock", rt.QOS_CLOCK)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", rt.QOS_DIAG)
         self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, rt.QOS_SAMPLES, raw=True)

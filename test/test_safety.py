@@ -17,7 +17,9 @@ N_BINS = 100                      # short iterations so that property tests cros
 
 
 def make_params(**ov):
-    return P.load("nominal", overrides={"law": "ilc_asmc", **ov})
+    # N_BINS bins a revolution at 10 kHz is 6000 rpm: a 20-cycle path of 20 um would need hundreds of
+    # volts and sit at the clamp, and a clamped sample is not learned from; 20 nm keeps it in range
+    return P.load("nominal", overrides={"law": "ilc_asmc", "reference.amplitude": 2e-8, **ov})
 
 
 def make_safe(slew=2.0e4, timeout=2 * TS, stop_omega=1.0, stop_time=0.1, safe_voltage=0.0, **ov):
@@ -27,7 +29,7 @@ def make_safe(slew=2.0e4, timeout=2 * TS, stop_omega=1.0, stop_time=0.1, safe_vo
     return sc, c
 
 
-def good_samples(n, n_bins=N_BINS, amp=20e-6):
+def good_samples(n, n_bins=N_BINS, amp=20e-9):
     """A plausible stream: theta advancing one bin per sample, y near the tool path."""
     out = []
     for k in range(n):
@@ -453,3 +455,24 @@ def test_rejected_samples_change_nothing_compared_with_the_good_stream_alone(ins
     assert mixed_c.ilc.u == clean_c.ilc.u
     assert mixed_c.law.eta_hat == clean_c.law.eta_hat
     assert mixed_sc.steps == clean_sc.steps == len(good)
+
+
+def test_lost_samples_pause_learning_for_the_iteration():
+    """A gap in the stamps (samples lost or rejected in their slot) is a transient, not the plant: not learned."""
+    sc_gap, c_gap = make_safe(slew=1e9, timeout=1.0, samples_per_iteration=N_BINS)
+    sc_ok, c_ok = make_safe(slew=1e9, timeout=1.0, samples_per_iteration=N_BINS)
+    good = good_samples(600)
+    for k, smp in enumerate(good):
+        sc_ok.step(*smp)
+        if not 150 <= k < 155:                    # five samples lost in iteration 2
+            sc_gap.step(*smp)
+    assert c_gap.ilc.iterations < c_ok.ilc.iterations
+    assert c_gap.learning                         # and learning came back after the next boundary
+
+
+def test_a_clamped_sample_is_not_learned_from():
+    p = make_params(samples_per_iteration=N_BINS, u_max=0.01)
+    c = Controller(p)
+    for y, th, om, _, _ in good_samples(50):
+        c.step(y - 1e-6, th, om)                  # 1 um too short: the law asks for more than 0.01 V
+    assert c.law.hold and not any(c.ilc.trace()[1])
