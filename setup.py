@@ -33,6 +33,7 @@ setup(
             "experiment = fts_control.experiment:main",
             "identify = fts_control.identify:main",
             "report = fts_control.report:main",
+            "fault_report = fts_control.fault_report:main",
         ],
     },
 )
