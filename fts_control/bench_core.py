@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         out[f"{scen}.ilc_asmc.e_rms_nm"] = round(res["ilc_asmc"][-1].e_rms_nm, 3)
         out[f"{scen}.asmc.e_rms_nm"] = round(res["asmc"][-1].e_rms_nm, 3)
 
-    print(f"\n## learning over many iterations (ILC-ASMC, nominal, e_rms nm)")
+    print("\n## learning over many iterations (ILC-ASMC, nominal, e_rms nm)")
     tuned = series("tuned", long_default)
     ratio = tuned[-1] / tuned[9]
     marks = [i for i in (1, 2, 5, 10, 20, 30, 50, 75, 100, 150, 200, 250, 300) if i <= long_default]

@@ -490,7 +490,6 @@ class SafeController:
         self._last_good_stamp = -1
         self._in_fault = False
         ctrl = self.controller
-        law = ctrl.law
         ctrl.reset_state()                  # keeps eta_hat
         if ctrl.ilc is not None:
             ctrl.ilc.clear_trace()

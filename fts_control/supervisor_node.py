@@ -32,7 +32,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
-from . import params as P
 from . import reference, rt
 from .metrics import ErrorAccumulator, IterationMetrics, header, row
 from .wire import JointStateWire, decode

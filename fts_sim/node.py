@@ -28,7 +28,6 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from fts_control import params as P
 from fts_control import rt
 from fts_control.wire import JointStateWire, decode
 from fts_sim.plant import FtsPlant

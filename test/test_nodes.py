@@ -1,6 +1,5 @@
 """Each node alone, as its own process, against rclpy fakes of its peers (real DDS, isolated domain)."""
 import math
-import time
 
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue

@@ -1,5 +1,4 @@
 """Tool paths switched at an iteration boundary; the learned signal is kept per tool path (offline core)."""
-import pytest
 
 from fts_control import params as P
 from fts_control import reference
