@@ -92,6 +92,17 @@ def parse_value(text: str) -> Any:
     return value
 
 
+def parse_sets(items: list[str], ap: argparse.ArgumentParser) -> dict[str, Any]:
+    """``--set NAME=VALUE`` options as parameter overrides (shared by the command-line tools)."""
+    overrides: dict[str, Any] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set expects NAME=VALUE, got {item!r}")
+        overrides[name] = parse_value(value)
+    return overrides
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fts_control.experiment", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -107,12 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.iterations < 1:
         ap.error("--iterations must be >= 1")
-    overrides: dict[str, Any] = {}
-    for item in a.set:
-        name, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--set expects NAME=VALUE, got {item!r}")
-        overrides[name] = parse_value(value)
+    overrides = parse_sets(a.set, ap)
     try:
         if a.table:
             t0 = time.perf_counter()

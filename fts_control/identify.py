@@ -584,7 +584,7 @@ def _parse_delay(text: str) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .experiment import parse_value  # noqa: WPS433 - same --set syntax as the experiment
+    from .experiment import parse_sets  # noqa: WPS433 - same --set syntax as the experiment
 
     overridden = ", ".join(f"{k}={str(v).lower()}" for k, v in IDENTIFICATION_OVERRIDES.items())
     ap = argparse.ArgumentParser(
@@ -621,12 +621,7 @@ def main(argv: list[str] | None = None) -> int:
         print("error: only offline identification (--offline, on the simulated plant) is available yet; "
               "the ROS mode will come later", file=sys.stderr)
         return 2
-    overrides: dict[str, Any] = {}
-    for item in a.set:
-        name, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--set expects NAME=VALUE, got {item!r}")
-        overrides[name] = parse_value(value)
+    overrides = parse_sets(a.set, ap)
     cfg = SweepConfig(f_min_hz=a.f_min, f_max_hz=a.f_max, points=a.points, amplitude_v=a.amplitude,
                       settle_s=a.settle)
     try:
