@@ -97,8 +97,7 @@ def record(out: str | Path, namespace: str = "", storage: str = "sqlite3", itera
         pass
     finally:
         writer.close()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+        rt.shutdown_quietly()
     print(f"recorded {state['messages']} messages into {out}", file=sys.stderr)
     return 0
 

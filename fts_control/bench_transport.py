@@ -29,7 +29,7 @@ and in its own namespace, in fresh processes:
     phase message of sample >= W and of sample >= W+N.  The simulator's own final log
     line (``done: N samples, R samples/s`` since its start(), warm-up included) is
     reported beside it (``separate_rate_sim_log``).  The probe is a 4th process woken
-    at 1 kHz (~15 us CPU per sample): measured against runs without it, it costs the
+    at 200 Hz (a few us CPU per sample): measured against runs without it, it costs the
     separate cell some 2-4 % of its rate, which is within the noise of a shared host.
 ``separate_raw``
     the raw ping-pong of ``composed_raw`` as three processes (simulator-like,
@@ -756,7 +756,7 @@ def orchestrate(a: argparse.Namespace) -> int:
         print(f"# whole runs, warm-up included (the form of the cell's last line / the simulator's log line): "
               f"composed {f(cmp_.get('whole_run_rate'))}, separate {f(sep.get('sim_log_rate'))}, "
               f"separate raw {f(srw.get('whole_run_rate'))} samples/s")
-        print("# separate_rate is timed by a probe on the spindle topic (1 kHz) in a 4th process; separate_raw "
+        print("# separate_rate is timed by a probe on the spindle topic (200 Hz) in a 4th process; separate_raw "
               "inside the raw simulator; composed ones inside the process")
         loaded = [f"{n} {r.get('other_load_cores')}" for n, r in best.items()
                   if (r.get("other_load_cores") or 0) >= 0.25]

@@ -89,7 +89,7 @@ def run_composed(args: list[str], namespace: str) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
-        rclpy.try_shutdown()
+        rt.shutdown_quietly()
 
 
 def run_separate(args: list[str], namespace: str, env: dict | None = None) -> int:

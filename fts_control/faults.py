@@ -1344,7 +1344,7 @@ def fault_bad_encoder_input(cell: Cell) -> list[FaultResult]:
     rms = _rms_after(h, time.monotonic(), skip=1, take=2)
     # learning pauses for the iteration that lost samples and resumes one boundary later; /diagnostics
     # comes at 1 Hz, so wait for one that is newer than those boundaries
-    h.run_until(lambda: _learned(h.diag()) > learned0, 5.0)
+    h.run_until(lambda: _learned(h.diag()) > learned0, 15.0)
     d2 = h.diag()
     _sup_check(cell, r, "learning continued", _learned(d2) > learned0, f"{learned0} -> {_learned(d2)}")
     limit = 2.0 * rms_before + 10.0

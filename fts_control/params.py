@@ -189,7 +189,8 @@ SPECS: tuple[Spec, ...] = (
     _s("rate_factor", 1.0, "free_running: wall-clock pace as a fraction of real time (1 = 10 kHz at "
        "sample_time 1e-4; lower it where the transport cannot keep the real rate)", 0.001, 10.0,
        node="simulator"),
-    _s("spindle_divider", 10, "publish the spindle phase every this many samples (1 kHz at 10)", 1, 10000,
+    _s("spindle_divider", 50, "publish the spindle phase every this many samples (200 Hz at 50; receivers "
+       "extrapolate to second order: < 1e-6 rad with +-5 % speed ripple)", 1, 10000,
        node="simulator"),
     _s("clock_divider", 10, "publish /clock every this many samples (1 kHz at 10)", 1, 10000, node="simulator"),
     _s("max_samples", 0, "stop after this many samples (0: run until stopped)", 0, 2**62, node="simulator"),

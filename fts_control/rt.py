@@ -33,7 +33,7 @@ from . import params as P
 #: (supervisor, a recorder on a busy machine) rides out a stall without losing samples
 QOS_SAMPLES = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-#: spindle phase: reliable, as deep in time as the samples (1 s at 1 kHz)
+#: spindle phase: reliable, deeper in time than the samples (5 s at 200 Hz)
 QOS_PHASE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 #: controller state: reliable, shallow
@@ -344,7 +344,15 @@ def run_node(label: str, make: Callable[[], Any], argv: list[str] | None = None,
         except ExternalShutdownException:
             return 0
         finally:
-            if rclpy.ok():
-                rclpy.try_shutdown()
+            shutdown_quietly()
     except KeyboardInterrupt:
         return 0
+
+
+def shutdown_quietly() -> None:
+    """rclpy.try_shutdown, which races with rclpy's own SIGINT handler: 'already called' is fine."""
+    try:
+        if rclpy.ok():
+            rclpy.try_shutdown()
+    except Exception:  # noqa: BLE001 - RCLError: rcl_shutdown already called on the given context
+        pass

@@ -97,3 +97,18 @@ def test_plant_is_not_reset_between_iterations():
     while plant.spindle.revolution < 1:
         plant.apply(1.0)
     assert plant.k == 5000 and plant.y_true != 0.0   # the state carries over the boundary
+
+
+def test_phase_extrapolation_with_speed_ripple_is_sub_nanometre():
+    """200 Hz phase messages, second-order extrapolation, +-5 % ripple: theta error < 1e-6 rad."""
+    from fts_control.spindle_phase import PhaseTracker
+    sp, tr, worst = Spindle(120.0, 0.05, 0.7), PhaseTracker(), 0.0
+    for k in range(40000):
+        sp.advance_to(k * 1e-4)
+        if k % 50 == 0:
+            tr.update(sp.theta, sp.omega, k * 100_000)
+        assert tr.select(k * 100_000)
+        d = (tr.at(k * 100_000) - sp.theta + math.pi) % (2 * math.pi) - math.pi
+        if k > 100:
+            worst = max(worst, abs(d))
+    assert worst < 1e-6
