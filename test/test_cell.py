@@ -20,13 +20,8 @@ def offline(law: str, scenario: str = "nominal"):
 
 
 def run_cell(env, extra, namespace="axis_z", timeout=120.0):
-    from sensor_msgs.msg import JointState
-    from fts_control import rt
     probe = Probe(env)
-    got = {}
-    probe.node.create_subscription(JointState, f"/{namespace}/metrics",
-                                   lambda m: got.setdefault(int(m.position[0]), dict(zip(m.name, m.position))),
-                                   rt.QOS_METRICS)
+    got = probe.metrics(namespace)
     cell = start("fts_control.cell", ["--iterations", str(ITER), "--namespace", namespace] + extra, env)
     try:
         probe.spin_until(lambda: len(got) >= ITER or cell.poll() is not None, timeout)
@@ -86,15 +81,11 @@ def test_two_namespaced_cells_in_one_domain_do_not_cross():
 
 def test_tool_path_switched_at_a_boundary_and_back():
     """A CNC hands a new tool path over mid-run; controller and supervisor switch at the same index."""
-    from sensor_msgs.msg import JointState
     from std_msgs.msg import String
     from fts_control import rt
     env = isolated_env()
     probe = Probe(env)
-    got = {}
-    probe.node.create_subscription(JointState, "/axis_t/metrics",
-                                   lambda m: got.setdefault(int(m.position[0]), dict(zip(m.name, m.position))),
-                                   rt.QOS_METRICS)
+    got = probe.metrics("axis_t")
     pub = probe.node.create_publisher(String, "/axis_t/tool_path", rt.QOS_LATCHED)
     cell = start("fts_control.cell", ["--iterations", "10", "--namespace", "axis_t"], env)
     try:
@@ -121,15 +112,10 @@ def test_parameters_and_services_answer_during_a_run():
     """ros2 param set and the services while the cell runs at full speed (composed, one thread)."""
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
-    from sensor_msgs.msg import JointState
     from std_srvs.srv import SetBool
-    from fts_control import rt
     env = isolated_env()
     probe = Probe(env)
-    got = {}
-    probe.node.create_subscription(JointState, "/axis_p/metrics",
-                                   lambda m: got.setdefault(int(m.position[0]), dict(zip(m.name, m.position))),
-                                   rt.QOS_METRICS)
+    got = probe.metrics("axis_p")
     cell = start("fts_control.cell", ["--iterations", "8", "--namespace", "axis_p"], env)
     try:
         assert probe.spin_until(lambda: 2 in got, 60)
