@@ -26,14 +26,14 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "controller = fts_control.controller_node:main",
-            "simulator = fts_sim.node:main",
-            "supervisor = fts_control.supervisor_node:main",
-            "cell = fts_control.cell:main",
-            "experiment = fts_control.experiment:main",
-            "identify = fts_control.identify:main",
-            "report = fts_control.report:main",
-            "fault_report = fts_control.fault_report:main",
+            "controller = fts_control.ros.controller_node:main",
+            "simulator = fts_control.ros.simulator_node:main",
+            "supervisor = fts_control.ros.supervisor_node:main",
+            "cell = fts_control.ros.cell:main",
+            "experiment = fts_control.tools.experiment:main",
+            "identify = fts_control.tools.identify:main",
+            "report = fts_control.tools.report:main",
+            "fault_report = fts_control.campaign.report:main",
         ],
     },
 )

@@ -1,4 +1,4 @@
-"""Simulated FTS plant, disturbances and spindle (no rclpy; see fts_sim.node for the ROS shell)."""
+"""Simulated FTS plant, disturbances and spindle (no rclpy; see fts_control.ros.simulator_node for the ROS shell)."""
 from .plant import BoucWen, FtsPlant, Sample
 from .spindle import Spindle
 

@@ -4,7 +4,7 @@ Paper eq. (3)/(4):  m y'' + k_c y' + k_f y = F_pzt - H - F_c - Q, i.e.
 x2' = -a1 x1 - a2 x2 + b u + f with f = -(H + F_c + Q)/m.  Here:
 
 * the LTI part is discretised exactly (zero-order hold through the matrix
-  exponential, :func:`fts_control.model.zoh`), optionally with an unmodelled
+  exponential, :func:`fts_control.core.model.zoh`), optionally with an unmodelled
   high-frequency mode in series (§5.2, Fig. 5);
 * H(t) is a Bouc-Wen hysteresis acting on the piezo voltage (:class:`BoucWen`);
 * F_c(t), the 1 N load of §5.3.4, the multi-frequency disturbance of §5.3.5 and a
@@ -26,7 +26,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from fts_control.model import SecondOrderModel, zoh
+from fts_control.core.model import SecondOrderModel, zoh
 from .disturbance import Disturbance
 from .spindle import Spindle
 

@@ -78,11 +78,11 @@ class Probe:
     def metrics(self, namespace: str) -> dict:
         """Subscribe to a cell's metrics topic; returns the dict it fills: iteration -> named fields."""
         from sensor_msgs.msg import JointState
-        from fts_control import rt
+        from fts_control.ros import qos
         got: dict = {}
         self.node.create_subscription(JointState, f"/{namespace}/metrics",
                                       lambda m: got.setdefault(int(m.position[0]), dict(zip(m.name, m.position))),
-                                      rt.QOS_METRICS)
+                                      qos.QOS_METRICS)
         return got
 
     def close(self) -> None:

@@ -1,0 +1,1 @@
+"""The fault campaign: faults injected into a running cell over real DDS."""

@@ -1,0 +1,433 @@
+"""Every parameter of the cell, declared once: name, default, bounds, description.
+
+In the spirit of PickNik's generate_parameter_library: the controller node, the
+simulator node, the supervisor and the offline experiment all read this table,
+so a parameter has one default, one allowed range and one description.
+
+Values live in ``config/*.yaml`` in the ROS 2 parameter-file format
+(``/**: {ros__parameters: {...}}``, nested maps giving dotted names), so the
+same file is a ``--params-file`` for ``ros2 run`` and a scenario for
+``python -m fts_control.tools.experiment``.
+
+Defaults are the *tuned* settings; ``config/profiles/paper.yaml`` restores the
+paper's own constants (lambda1 = 500, lambda2 = 0.3, Q = identity, no lead).
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from .model import PAPER_A1, PAPER_A2, PAPER_B, SAMPLE_TIME
+
+LAWS = ("pid", "smc", "asmc", "ilc_asmc")
+INF = math.inf
+
+
+class ParameterError(ValueError):
+    """A parameter is unknown, of the wrong type, or out of its allowed range."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] | None = None
+    node: str = "all"          # which node declares it: controller | simulator | supervisor | all
+    live: bool = False         # may be changed while running (ros2 param set)
+
+    @property
+    def kind(self) -> type:
+        if isinstance(self.default, bool):
+            return bool
+        if isinstance(self.default, int):
+            return int
+        if isinstance(self.default, float):
+            return float
+        if isinstance(self.default, str):
+            return str
+        if isinstance(self.default, (list, tuple)):
+            return list
+        raise TypeError(self.name)
+
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is list:
+            lo = "-inf" if self.lo is None else f"{self.lo:g}"
+            hi = "inf" if self.hi is None else f"{self.hi:g}"
+            return f"a list of numbers each in [{lo}, {hi}]"
+        if self.lo is None and self.hi is None:
+            return "any value"
+        lo = "-inf" if self.lo is None else f"{self.lo:g}"
+        hi = "inf" if self.hi is None else f"{self.hi:g}"
+        return f"[{lo}, {hi}]"
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` coerced to this parameter's type, or raise ParameterError."""
+        kind = self.kind
+        bad = ParameterError(
+            f"parameter '{self.name}' = {value!r} is out of range: allowed {self.range_text()} "
+            f"({self.description})")
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise bad
+            return value
+        if kind is str:
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                raise bad
+            return value
+        if kind is list:
+            if not isinstance(value, (list, tuple)):
+                raise bad
+            out = []
+            for v in value:
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise bad
+                if (self.lo is not None and v < self.lo) or (self.hi is not None and v > self.hi):
+                    raise bad
+                out.append(float(v))
+            return out
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        if kind is int:
+            if float(value) != int(value):
+                raise bad
+            value = int(value)
+        else:
+            value = float(value)
+            if not math.isfinite(value):
+                raise bad
+        if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
+            raise bad
+        return value
+
+
+def _s(*args, **kw) -> Spec:
+    return Spec(*args, **kw)
+
+
+SPECS: tuple[Spec, ...] = (
+    # --- shared -----------------------------------------------------------
+    _s("scenario", "nominal", "scenario name (a label for logs and reports)"),
+    _s("sample_time", SAMPLE_TIME, "control period in s (paper §5.1: 10 kHz)", 1e-5, 1e-2),
+    _s("samples_per_iteration", 5000, "ILC memory length: samples (angle bins) in one iteration = "
+       "one spindle revolution (paper §5.3: 0.5 s at 10 kHz)", 100, 200000),
+    _s("seed", 1, "random seed of the simulated noise and disturbances", 0, 2**31 - 1, node="simulator"),
+    # --- reference (tool path z(theta)) -------------------------------------
+    _s("reference.kind", "sine", "tool path: sine (the paper's), harmonics, or table (CSV file)",
+       choices=("sine", "harmonics", "table")),
+    _s("reference.amplitude", 20e-6, "sine peak in m (paper §5.3: 20 um)", 0.0, 50e-6),
+    _s("reference.cycles_per_rev", 20, "undulations per spindle revolution (40 Hz at 120 rpm)", 0, 1000),
+    _s("reference.offset", 0.0, "constant offset of the tool path in m", -50e-6, 50e-6),
+    _s("reference.phase", 0.0, "phase of the sine in rad", -2 * math.pi, 2 * math.pi),
+    _s("reference.harmonic_orders", [20.0], "harmonics kind: orders (per revolution)", 0.0, 1000.0),
+    _s("reference.harmonic_amplitudes", [20e-6], "harmonics kind: amplitudes in m", 0.0, 50e-6),
+    _s("reference.harmonic_phases", [0.0], "harmonics kind: phases in rad", -2 * math.pi, 2 * math.pi),
+    _s("reference.table_file", "", "table kind: CSV file of (angle rad, z m) rows"),
+    _s("reference.stroke", 50e-6, "FTS stroke: |z| allowed in m", 1e-6, 1e-3),
+    # --- controller ---------------------------------------------------------
+    _s("law", "ilc_asmc", "control law", choices=LAWS, node="controller"),
+    _s("model.a1", PAPER_A1, "controller model a1 = k_f/m in 1/s^2 (eq. 39)", 1.0, 1e10, node="controller"),
+    _s("model.a2", PAPER_A2, "controller model a2 = k_c/m in 1/s (eq. 39)", 0.0, 1e6, node="controller"),
+    _s("model.b", PAPER_B, "controller model b in m/(V s^2) (eq. 39, 2.229e7 um/V -> SI)", 1e-3, 1e6,
+       node="controller"),
+    _s("delay_comp_samples", 1, "computation delay the controller predicts across, samples", 0, 5,
+       node="controller"),
+    _s("preview_samples", 1.25, "reference preview in samples (tool path is known ahead in angle)", 0.0, 20.0,
+       node="controller"),
+    _s("observer.accel_noise", 0.02, "state predictor: process noise on acceleration, m/s^2 per sample "
+       "(higher = faster, noisier velocity)", 1e-6, 1e6, node="controller"),
+    _s("observer.dist_noise", 200.0, "state predictor: drift rate of the disturbance state, m/s^3",
+       1e-6, 1e9, node="controller"),
+    _s("u_min", -10.0, "output clamp, lower, V (DAC range)", -10.0, 0.0, node="controller", live=True),
+    _s("u_max", 10.0, "output clamp, upper, V (DAC range)", 0.0, 10.0, node="controller", live=True),
+    _s("pid.kp", 3.445e5, "PID proportional gain, V/m", 0.0, 1e8, node="controller", live=True),
+    _s("pid.ki", 1.838e8, "PID integral gain, V/(m s)", 0.0, 1e12, node="controller", live=True),
+    _s("pid.kd", 215.3, "PID derivative gain, V s/m", 0.0, 1e4, node="controller", live=True),
+    _s("pid.feedforward", True, "add the model's inverse (a1 yd + a2 yd' + yd'')/b, as eq. (8) does",
+       node="controller", live=True),
+    _s("pid.i_clamp", 5.0, "anti-windup clamp of the integral term, V", 0.0, 10.0, node="controller", live=True),
+    _s("smc.lambda1", 4000.0, "sliding surface eq. (6) lambda1, 1/s (paper: 500)", 1e-3, 1e5,
+       node="controller", live=True),
+    _s("smc.lambda2", 4.0e6, "sliding surface eq. (6) lambda2, 1/s^2 (paper: 0.3)", 0.0, 1e9,
+       node="controller", live=True),
+    _s("smc.k_n", 1500.0, "reaching gain k_n of eq. (9), 1/s", 0.0, 1e5, node="controller", live=True),
+    _s("smc.eta", 2.5, "switching gain eta of eq. (9), m/s^2 (fixed in SMC, initial eta_hat in ASMC)",
+       0.0, 1e4, node="controller", live=True),
+    _s("smc.boundary", 5e-3, "boundary layer Delta of eq. (13), m/s", 1e-9, 10.0, node="controller", live=True),
+    _s("smc.integral_clamp", 1e-5, "anti-windup clamp of the surface integral int e dt, m s", 0.0, 1.0,
+       node="controller", live=True),
+    _s("asmc.phi", 1.0e4, "adaptation rate phi of eq. (10), 1/m", 0.0, 1e9, node="controller", live=True),
+    _s("asmc.epsilon", 20e-9, "dead zone epsilon of eq. (12), m", 0.0, 1e-3, node="controller", live=True),
+    _s("asmc.eta_max", 15.0, "upper bound of eta_hat, m/s^2 (eq. 10 alone grows without limit under noise)",
+       0.0, 1e4, node="controller", live=True),
+    _s("ilc.kp", 8.0e6, "learning gain K_P of eq. (26), 1/s^2", 0.0, 1e12, node="controller", live=True),
+    _s("ilc.kd", 2000.0, "learning gain K_D of eq. (26), 1/s", 0.0, 1e8, node="controller", live=True),
+    _s("ilc.ki", 8.0e9, "integral learning gain K_I, 1/s^3 (an extension of eq. 26; see ilc.py)", 0.0, 1e14,
+       node="controller", live=True),
+    _s("ilc.lambda0", 0.2, "exponential gain correction lambda0 of eq. (26), 1/s", 0.0, 20.0,
+       node="controller", live=True),
+    _s("ilc.q_cutoff_hz", 800.0, "zero-phase Q-filter cut-off, Hz; 0 = identity (the paper's Q, eq. 24)",
+       0.0, 5000.0, node="controller", live=True),
+    _s("ilc.q_order", 2, "order of the Butterworth magnitude of the Q-filter", 1, 8, node="controller", live=True),
+    _s("ilc.lead_samples", 3, "phase lead: the learning signal is advanced by this many samples", 0, 100,
+       node="controller", live=True),
+    # --- nodes ----------------------------------------------------------------
+    _s("mode", "lockstep", "simulator pacing: lockstep (sample k+1 only after command k) or free_running "
+       "(wall clock at 1/sample_time)", choices=("lockstep", "free_running"), node="simulator"),
+    _s("rate_factor", 1.0, "free_running: wall-clock pace as a fraction of real time (1 = 10 kHz at "
+       "sample_time 1e-4; lower it where the transport cannot keep the real rate)", 0.001, 10.0,
+       node="simulator"),
+    _s("spindle_divider", 50, "publish the spindle phase every this many samples (200 Hz at 50; receivers "
+       "extrapolate to second order: < 1e-6 rad with +-5 % speed ripple)", 1, 10000,
+       node="simulator"),
+    _s("clock_divider", 10, "publish /clock every this many samples (1 kHz at 10)", 1, 10000, node="simulator"),
+    _s("max_samples", 0, "stop after this many samples (0: run until stopped)", 0, 2**62, node="simulator"),
+    _s("resend_timeout", 0.5, "lockstep: re-publish the pending sample when its command has not come back "
+       "within this many seconds (a restarted controller picks the run up), s (0 = never)", 0.0, 60.0,
+       node="simulator"),
+    _s("expect_subscribers", 2, "lockstep start waits for this many encoder subscribers "
+       "(controller + supervisor)", 0, 100, node="simulator"),
+    _s("start_timeout", 60.0, "seconds to wait for the peers before giving up", 0.1, 3600.0, node="simulator"),
+    _s("require_arming", True, "learn at a boundary only if the supervisor announced it (learning stops when "
+       "the supervisor is gone)", node="controller"),
+    _s("max_extrapolation", 0.01, "longest the spindle phase is extrapolated before it counts as missing, s",
+       1e-4, 10.0, node="all"),
+    _s("iterations", 10, "supervisor: iterations in the run (0 = unlimited)", 0, 10**9, node="supervisor"),
+    _s("on_done", "stop", "supervisor after the last iteration or on convergence: stop the run, freeze "
+       "learning, or continue", choices=("stop", "freeze", "continue"), node="supervisor"),
+    _s("convergence_rms_nm", 0.0, "supervisor: converged when e_rms changes by less than this over "
+       "convergence_window iterations, nm (0 = off)", 0.0, 1e6, node="supervisor"),
+    _s("convergence_window", 3, "supervisor: iterations for the convergence test", 1, 1000, node="supervisor"),
+    # --- safety / persistence (controller) -----------------------------------
+    _s("safety.safe_voltage", 0.0, "output on a fault, ramped to at safety.slew_rate, V", -10.0, 10.0,
+       node="controller", live=True),
+    _s("safety.slew_rate", 2.0e4, "output slew-rate limit, V/s (nominal runs reach 7e3 V/s: 0.7 V per sample)",
+       1.0, 1e7, node="controller", live=True),
+    _s("safety.watchdog_timeout", 2e-4, "fault when no valid sample for this long, or the stamps jump by more, s "
+       "(2 sample periods; raise it on a non-real-time host)", 1e-5, 10.0, node="controller"),
+    _s("safety.time_base", "stamp", "watchdog clock: stamp (sample time: lockstep, bag replay) or wall "
+       "(monotonic clock: free-running, a real rig; also detects samples that stop)",
+       choices=("stamp", "wall"), node="controller"),
+    _s("safety.spindle_stop_omega", 1.0, "spindle counts as stopped below this speed, rad/s", 0.0, 1000.0,
+       node="controller"),
+    _s("safety.spindle_stop_time", 0.1, "fault when the spindle is stopped for longer than this, s", 0.0, 60.0,
+       node="controller"),
+    _s("safety.y_max", 1e-3, "encoder sample rejected when |y| exceeds this, m", 1e-6, 0.1, node="controller"),
+    _s("safety.omega_max", 1200.0, "spindle sample rejected when omega exceeds this, rad/s", 1.0, 1e4,
+       node="controller"),
+    _s("persistence.path", "", "file of the learned signal (u_ILC, eta_hat); empty = not persisted",
+       node="controller"),
+    _s("persistence.save_period", 0.0, "minimum time between saves of the learned signal, s (0: every "
+       "iteration boundary)", 0.0, 3600.0, node="controller", live=True),
+    # --- plant / simulator --------------------------------------------------
+    _s("plant.a1", PAPER_A1, "identified plant a1, 1/s^2 (eq. 39)", 1.0, 1e10, node="simulator"),
+    _s("plant.a2", PAPER_A2, "identified plant a2, 1/s (eq. 39)", 0.0, 1e6, node="simulator"),
+    _s("plant.b", PAPER_B, "identified plant b, m/(V s^2) (eq. 39)", 1e-3, 1e6, node="simulator"),
+    _s("plant.mismatch_a1", 0.08, "model uncertainty: true a1 = a1 (1 + this)", -0.9, 10.0, node="simulator"),
+    _s("plant.mismatch_a2", 0.30, "model uncertainty: true a2 = a2 (1 + this)", -0.9, 10.0, node="simulator"),
+    _s("plant.mismatch_b", 0.10, "model uncertainty: true b = b (1 + this)", -0.9, 10.0, node="simulator"),
+    _s("plant.moving_mass", 0.1, "moving mass m in kg (forces enter as F/m, eq. 3-4)", 1e-4, 100.0,
+       node="simulator"),
+    _s("plant.delay_samples", 1, "computation delay of the rig: a command acts this many samples late", 0, 5,
+       node="simulator"),
+    _s("hf_mode.enabled", True, "unmodelled high-frequency mode in series with G (§5.2, Fig. 5)",
+       node="simulator"),
+    _s("hf_mode.freq_hz", 4000.0, "unmodelled mode frequency, Hz", 300.0, 4990.0, node="simulator"),
+    _s("hf_mode.zeta", 0.05, "unmodelled mode damping ratio", 0.001, 2.0, node="simulator"),
+    _s("hysteresis.enabled", True, "Bouc-Wen piezo hysteresis H(t) of eq. (3)", node="simulator"),
+    _s("hysteresis.alpha", 0.27, "Bouc-Wen alpha (dimensionless, h in V)", 0.0, 5.0, node="simulator"),
+    _s("hysteresis.beta", 0.5, "Bouc-Wen beta, 1/V", 0.0, 100.0, node="simulator"),
+    _s("hysteresis.gamma", 0.1, "Bouc-Wen gamma, 1/V", -100.0, 100.0, node="simulator"),
+    _s("cutting.enabled", True, "cutting force F_c(t) of eq. (3), periodic with the spindle", node="simulator"),
+    _s("cutting.mean", 0.05, "mean cutting force, N", -100.0, 100.0, node="simulator"),
+    _s("cutting.spindle_amplitudes", [0.03, 0.02, 0.01], "amplitudes of spindle harmonics 1, 2, 3... N",
+       0.0, 100.0, node="simulator"),
+    _s("cutting.toolpath_amplitude", 0.05, "force at the tool-path frequency (depth of cut varies), N",
+       0.0, 100.0, node="simulator"),
+    _s("load.force", 0.0, "constant load on the tool, N (§5.3.4 uses 1 N)", -100.0, 100.0, node="simulator"),
+    _s("multi_freq.enabled", False, "periodic multi-frequency disturbance of §5.3.5", node="simulator"),
+    _s("multi_freq.orders", [5.0, 30.0, 75.0], "its frequencies as spindle orders (10, 60, 150 Hz at 120 rpm)",
+       0.0, 2000.0, node="simulator"),
+    _s("multi_freq.amplitudes", [0.3, 0.2, 0.1], "its amplitudes, N", 0.0, 100.0, node="simulator"),
+    _s("async.enabled", False, "non-synchronous disturbance (ILC cannot learn it)", node="simulator"),
+    _s("async.freq_hz", 37.7, "its frequency, Hz (not a spindle harmonic)", 0.0, 5000.0, node="simulator"),
+    _s("async.amplitude", 0.1, "its amplitude, N", 0.0, 100.0, node="simulator"),
+    _s("async.noise", 0.02, "random force, N rms, low-pass at 200 Hz", 0.0, 100.0, node="simulator"),
+    _s("sensor.quantum", 1.2e-9, "encoder resolution, m (§5.1: 1.2 nm)", 0.0, 1e-6, node="simulator"),
+    _s("sensor.noise_rms", 1e-9, "encoder white noise, m rms", 0.0, 1e-6, node="simulator"),
+    _s("dac.bits", 16, "DAC resolution, bits (§5.1: NI PCI-6259)", 0, 32, node="simulator"),
+    _s("dac.range", 10.0, "DAC range +-V; also the saturation", 0.1, 100.0, node="simulator"),
+    _s("spindle.rpm", 120.0, "spindle speed, rpm (one revolution = one ILC iteration, 0.5 s); live: a CNC "
+       "speed change (0 stops the spindle)", 0.0, 10000.0, node="simulator", live=True),
+    _s("spindle.ripple", 0.0, "relative speed ripple amplitude (0.05 = +-5 %)", 0.0, 0.5, node="simulator"),
+    _s("spindle.ripple_hz", 0.7, "speed ripple frequency, Hz", 0.0, 100.0, node="simulator"),
+)
+
+SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
+
+
+def defaults() -> dict[str, Any]:
+    return {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in SPECS}
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def validate(values: Mapping[str, Any], source: str = "parameters",
+             declared: set[str] | None = None) -> dict[str, Any]:
+    """Check names and ranges; return a complete, typed parameter dict.
+
+    ``declared``: the names a node has; rules between parameters apply only among those.
+    """
+    out = defaults()
+    for name, value in values.items():
+        spec = SPEC_BY_NAME.get(name)
+        if spec is None:
+            raise ParameterError(f"{source}: unknown parameter '{name}'")
+        try:
+            out[name] = spec.check(value)
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: {exc}") from None
+    try:
+        check_consistency(out, declared)
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}") from None
+    return out
+
+
+def check_consistency(p: Mapping[str, Any], declared: set[str] | None = None) -> None:
+    """Rules that tie parameters together (among the ``declared`` ones, if given)."""
+
+    def has(*names: str) -> bool:
+        return declared is None or all(n in declared for n in names)
+    if p["u_min"] >= p["u_max"]:
+        raise ParameterError(f"parameter 'u_min' ({p['u_min']}) must be below 'u_max' ({p['u_max']})")
+    n = len(p["reference.harmonic_orders"])
+    if len(p["reference.harmonic_amplitudes"]) != n or len(p["reference.harmonic_phases"]) != n:
+        raise ParameterError("parameters 'reference.harmonic_orders', 'reference.harmonic_amplitudes' and "
+                             "'reference.harmonic_phases' must have the same length")
+    if has("safety.safe_voltage") and not p["u_min"] <= p["safety.safe_voltage"] <= p["u_max"]:
+        raise ParameterError(f"parameter 'safety.safe_voltage' ({p['safety.safe_voltage']}) must lie in "
+                             f"[u_min, u_max] = [{p['u_min']}, {p['u_max']}]")
+    if has("safety.watchdog_timeout") and p["safety.watchdog_timeout"] < p["sample_time"]:
+        raise ParameterError(f"parameter 'safety.watchdog_timeout' ({p['safety.watchdog_timeout']}) must be at "
+                             f"least one sample_time ({p['sample_time']})")
+    if len(p["multi_freq.orders"]) != len(p["multi_freq.amplitudes"]):
+        raise ParameterError("parameters 'multi_freq.orders' and 'multi_freq.amplitudes' must have the "
+                             "same length")
+
+
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _numbers(value: Any) -> Any:
+    """YAML 1.1 reads 4.0e5 (no exponent sign) as a string; ROS 2's parameter parser reads a double."""
+    if isinstance(value, str) and _NUMBER.match(value.strip()):
+        return float(value)
+    if isinstance(value, list):
+        return [_numbers(v) for v in value]
+    return value
+
+
+def read_yaml(path: str | os.PathLike) -> dict[str, Any]:
+    """Flat dotted parameters from a ROS 2 parameter file (or a plain nested map)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ParameterError(f"cannot read parameter file {path}: {exc.strerror}") from None
+    try:
+        tree = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"malformed YAML in {path}: {exc}") from None
+    if tree is None:
+        return {}
+    if not isinstance(tree, Mapping):
+        raise ParameterError(f"{path}: expected a map at the top level")
+    merged: dict[str, Any] = {}
+    ros_style = any(isinstance(v, Mapping) and "ros__parameters" in v for v in tree.values())
+    if ros_style:
+        for node, body in tree.items():
+            if not isinstance(body, Mapping) or not isinstance(body.get("ros__parameters"), Mapping):
+                raise ParameterError(f"{path}: section '{node}' has no 'ros__parameters' map")
+            merged.update(flatten(body["ros__parameters"]))
+    else:
+        merged = flatten(tree)
+    return {k: _numbers(v) for k, v in merged.items()}
+
+
+def config_dir() -> Path:
+    """config/ of the source tree, or share/fts_control/config of an install."""
+    env = os.environ.get("FTS_CONFIG_DIR")
+    candidates = [Path(env)] if env else []
+    candidates.append(Path(__file__).resolve().parents[2] / "config")
+    try:  # an ament install (colcon build or ros2 run)
+        from ament_index_python.packages import get_package_share_directory  # noqa: WPS433
+        candidates.append(Path(get_package_share_directory("fts_control")) / "config")
+    except Exception:  # noqa: BLE001 - not installed through ament: fine
+        pass
+    import sys
+    candidates.append(Path(sys.prefix) / "share" / "fts_control" / "config")
+    for c in candidates:
+        if (c / "scenarios").is_dir():
+            return c
+    raise ParameterError("cannot find the fts_control config directory (set FTS_CONFIG_DIR)")
+
+
+def scenario_path(name: str) -> Path:
+    p = Path(name)
+    if p.suffix in (".yaml", ".yml") and p.exists():
+        return p
+    path = config_dir() / "scenarios" / f"{name}.yaml"
+    if not path.exists():
+        known = sorted(x.stem for x in (config_dir() / "scenarios").glob("*.yaml"))
+        raise ParameterError(f"unknown scenario '{name}': known are {', '.join(known)}")
+    return path
+
+
+def profile_path(name: str) -> Path:
+    path = config_dir() / "profiles" / f"{name}.yaml"
+    if not path.exists():
+        known = sorted(x.stem for x in (config_dir() / "profiles").glob("*.yaml"))
+        raise ParameterError(f"unknown profile '{name}': known are tuned, {', '.join(known)}")
+    return path
+
+
+def load(scenario: str = "nominal", profile: str = "tuned", files: Iterable[str] = (),
+         overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults, then the scenario file, then a profile, then extra files, then overrides."""
+    values: dict[str, Any] = {}
+    spath = scenario_path(scenario)
+    values.update(read_yaml(spath))
+    values.setdefault("scenario", Path(scenario).stem)
+    sources = [str(spath)]
+    if profile != "tuned":
+        ppath = profile_path(profile)
+        values.update(read_yaml(ppath))
+        sources.append(str(ppath))
+    for f in files:
+        values.update(read_yaml(f))
+        sources.append(str(f))
+    if overrides:
+        values.update(overrides)
+    return validate(values, source=" + ".join(sources))

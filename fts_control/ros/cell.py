@@ -1,0 +1,171 @@
+"""The whole cell: simulator, controller and supervisor, composed in one process or as three.
+
+    ros2 run fts_control cell --scenario nominal --controller ilc_asmc --iterations 10
+    python -m fts_control.ros.cell --separate            # three processes, as `ros2 run` of each would
+
+Composed, the three nodes share one thread and one inline WaitSet loop
+(:class:`fts_control.ros.inline_loop.InlineLoop`); their messages still go over DDS topics, so
+``ros2 topic echo`` and ``ros2 bag record`` see the same traffic either way.  The
+supervisor prints its per-iteration table as it comes; the run ends after
+``--iterations``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ..core import params as P
+
+
+def ros_args(scenario: str, profile: str, files: list[str], law: str, iterations: int, mode: str,
+             extra: list[str]) -> list[str]:
+    args = ["--ros-args", "--params-file", str(P.scenario_path(scenario))]
+    if profile != "tuned":
+        args += ["--params-file", str(P.profile_path(profile))]
+    for f in files:
+        args += ["--params-file", f]
+    args += ["-p", f"law:={law}", "-p", f"iterations:={iterations}", "-p", f"mode:={mode}"]
+    if mode == "free_running":
+        # the watchdog runs on the wall clock, with a timeout a non-real-time host can keep
+        args += ["-p", "safety.time_base:=wall", "-p", "safety.watchdog_timeout:=0.05"]
+    return args + extra
+
+
+def run_composed(args: list[str], namespace: str, loop_class: type | None = None) -> int:
+    """The three nodes in this process, one thread, one inline loop; returns the exit code.
+
+    ``loop_class``: the loop to run them in (default :class:`~fts_control.ros.inline_loop.InlineLoop`);
+    the transport benchmark passes a subclass that times the samples.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from . import inline_loop, process
+    from .simulator_node import SimulatorNode, settle
+    from .controller_node import ControllerNode, autostart
+    from .supervisor_node import SupervisorNode
+
+    rclpy.init(args=["fts_cell"] + args)
+    try:
+        try:
+            sim = SimulatorNode(namespace=namespace)
+            ctl = ControllerNode(namespace=namespace)
+            sup = SupervisorNode(namespace=namespace)
+        except (P.ParameterError, ValueError) as exc:
+            print(f"cell: {exc}", file=sys.stderr)
+            return 2
+        if not autostart(ctl):
+            print(f"cell: controller: {ctl.config_error or 'activation refused'}", file=sys.stderr)
+            return 2
+        ex = SingleThreadedExecutor()
+        for n in (sim, ctl, sup):
+            ex.add_node(n)
+        loop = (loop_class or inline_loop.InlineLoop)(ex)
+        for n in (ctl, sup, sim):             # one loop, one thread: the nodes' own hot subscriptions
+            for sub, handler in n.hot():
+                loop.add(sub, handler)
+        loop.tick = lambda now: min((t for t in (sim.tick(now), ctl.tick(now)) if t is not None), default=None)
+        n = sim.p["expect_subscribers"]
+        if not inline_loop.wait_for_subscribers([(sim.pub_enc, n), (sim.pub_spindle, n), (ctl.pub_cmd, 1)], ex,
+                                       sim.p["start_timeout"]):
+            print("cell: the nodes did not discover each other", file=sys.stderr)
+            return 1
+        if not sim.lockstep:
+            settle(ex)
+        t0 = time.monotonic()
+        sim.start()
+        loop.run_until(lambda: sup.done or sim.done)
+        wall = time.monotonic() - t0
+        if not rclpy.ok():
+            return 0
+        for _ in range(10):
+            ex.spin_once(timeout_sec=0.005)
+        extra = "" if sim.lockstep else (f", {sim.missing_commands} missing and {sim.late_commands} late "
+                                         f"commands at rate_factor {sim.p['rate_factor']}")
+        print(f"# {sim.plant.k} samples in {wall:.2f} s wall: {sim.plant.k / wall:.0f} samples/s "
+              f"({sim.p['mode']}, composed{extra})", flush=True)
+        return 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        process.shutdown_quietly()
+
+
+def run_separate(args: list[str], namespace: str, env: dict | None = None) -> int:
+    """The three nodes as their own processes; ends when the supervisor ends."""
+    ns = ["-r", f"__ns:=/{namespace.strip('/')}"] if namespace.strip("/") else []
+    py = sys.executable
+    env = dict(os.environ if env is None else env)
+    procs = {}
+    try:
+        for name, module in (("controller", "fts_control.ros.controller_node"), ("simulator", "fts_control.ros.simulator_node")):
+            procs[name] = subprocess.Popen([py, "-m", module] + args + ns, env=env)
+        sup = subprocess.Popen([py, "-m", "fts_control.ros.supervisor_node"] + args + ns, env=env)
+        procs["supervisor"] = sup
+        while sup.poll() is None:
+            for name in ("controller", "simulator"):
+                rc = procs[name].poll()
+                if rc not in (None, 0):
+                    print(f"cell: {name} exited with {rc}", file=sys.stderr)
+                    return rc
+            time.sleep(0.05)
+        return sup.returncode
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: a SIGINT at any moment ends the run with exit code 0."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return 0
+
+
+def _main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra: list[str] = []
+    if "--ros-args" in argv:                 # ros2 run ... --ros-args ...: passed on to every node
+        i = argv.index("--ros-args")
+        argv, extra = argv[:i], argv[i + 1:]
+        extra = [a for a in extra if a != "--ros-args"]
+    ap = argparse.ArgumentParser(prog="cell", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", default="nominal")
+    ap.add_argument("--controller", default="ilc_asmc", choices=P.LAWS)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--profile", default="tuned")
+    ap.add_argument("--params-file", action="append", default=[])
+    ap.add_argument("--namespace", default="", help="namespace of the cell (one per FTS axis)")
+    ap.add_argument("--mode", default="lockstep", choices=("lockstep", "free_running"))
+    ap.add_argument("--separate", action="store_true", help="three processes instead of one")
+    ap.add_argument("--rate-factor", type=float, default=1.0, help="free_running: pace as a fraction of real time")
+    a = ap.parse_args(argv)
+    try:
+        args = ros_args(a.scenario, a.profile, [str(Path(f).resolve()) for f in a.params_file], a.controller,
+                        a.iterations, a.mode, ["-p", f"rate_factor:={a.rate_factor}"] + extra)
+    except P.ParameterError as exc:
+        print(f"cell: {exc}", file=sys.stderr)
+        return 2
+    print(f"# cell: scenario {a.scenario}, controller {a.controller}, {a.iterations} iterations, "
+          f"{'separate processes' if a.separate else 'composed'}, {a.mode}", flush=True)
+    if a.separate:
+        return run_separate(args, a.namespace)
+    return run_composed(args, a.namespace)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

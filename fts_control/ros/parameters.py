@@ -1,0 +1,102 @@
+"""The ROS parameter bridge: every parameter declared from the one table (:mod:`fts_control.core.params`).
+
+Each parameter is declared with its description, range and read-only flag (``ros2 param
+describe`` shows them); ``ros2 param set`` is validated against the same table and refused
+with the reason, so a node never runs with a value the offline experiment would reject.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Iterable
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+
+from ..core import params as P
+
+
+def _descriptor(spec: P.Spec) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=f"{spec.description}; allowed {spec.range_text()}",
+                            read_only=not spec.live)
+    if spec.kind is float and spec.lo is not None and spec.hi is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)]
+    elif spec.kind is int and spec.lo is not None and spec.hi is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=0)]
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    return d
+
+
+def declare_parameters(node: Node, roles: Iterable[str], errors: list[str] | None = None) -> dict[str, Any]:
+    """Declare every parameter of these roles from the one table (fts_control.core.params).
+
+    Returns the validated values.  An override (``--params-file``, ``-p``) that is out of
+    range or mistyped raises ParameterError naming the parameter and its allowed range;
+    with an ``errors`` list, the faults are collected there instead (the parameter keeps its
+    default), so that a managed node can refuse to configure and still exist.
+    """
+    roles = set(roles) | {"all"}
+    values: dict[str, Any] = {}
+    faults: list[str] = []
+    for spec in P.SPECS:
+        if spec.node not in roles:
+            continue
+        try:
+            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        except Exception as exc:  # InvalidParameterValueException / InvalidParameterTypeException
+            faults.append(f"parameter '{spec.name}': {exc}; allowed {spec.range_text()} ({spec.description})")
+            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec), ignore_override=True)
+        value = param.value
+        values[spec.name] = list(value) if spec.kind is list else value
+    node._fts_declared = set(values)   # the rules between parameters apply among these
+    if faults:
+        if errors is None:
+            raise P.ParameterError("; ".join(faults))
+        errors.extend(faults)
+    try:
+        return P.validate(values, source=f"node {node.get_fully_qualified_name()}", declared=set(values))
+    except P.ParameterError as exc:
+        if errors is None:
+            raise
+        errors.append(str(exc))
+        return values
+
+
+def current_values(node: Node, roles: Iterable[str]) -> dict[str, Any]:
+    """The node's declared parameter values now (after any ros2 param set), validated."""
+    roles = set(roles) | {"all"}
+    values = {}
+    for spec in P.SPECS:
+        if spec.node in roles:
+            v = node.get_parameter(spec.name).value
+            values[spec.name] = list(v) if spec.kind is list else v
+    return P.validate(values, source=f"node {node.get_fully_qualified_name()}", declared=set(values))
+
+
+def live_parameter_guard(node: Node, current: dict[str, Any],
+                         apply: Callable[[dict[str, Any]], None]) -> None:
+    """Validate every ``ros2 param set`` against the table; refuse with the reason, else apply."""
+
+    def on_set(parameters) -> SetParametersResult:
+        proposed = dict(current)
+        for prm in parameters:
+            spec = P.SPEC_BY_NAME.get(prm.name)
+            if spec is None:
+                continue    # a ROS-side parameter (use_sim_time ...)
+            if not spec.live:
+                return SetParametersResult(successful=False, reason=f"'{prm.name}' is fixed at start-up "
+                                           "(restart the node to change it)")
+            value = list(prm.value) if spec.kind is list else prm.value
+            try:
+                proposed[prm.name] = spec.check(value)
+            except P.ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            P.check_consistency(proposed, getattr(node, "_fts_declared", None))
+            apply(proposed)
+        except (P.ParameterError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        current.clear()
+        current.update(proposed)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)

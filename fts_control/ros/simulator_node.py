@@ -1,0 +1,251 @@
+"""The simulator node: the FTS plant and spindle of fts_sim behind ROS 2 topics.
+
+    ros2 run fts_control simulator --ros-args --params-file config/scenarios/nominal.yaml
+
+Publishes ``encoder`` (every sample), ``spindle`` (every ``spindle_divider``),
+``/clock`` (every ``clock_divider``; stamps carry the exact sample time) and
+``/diagnostics``; takes ``command``.  Modes:
+
+* ``lockstep`` (default): sample k+1 goes out only after the command for sample k
+  came back, so the result does not depend on transport speed and equals the
+  offline experiment's;
+* ``free_running``: paced by the wall clock at 1/sample_time; a command that is not
+  there at its sample's deadline is counted missing (the last one is held, as a
+  DAC does), one arriving after it counted late; the achieved rate is reported.
+
+The node is a thin shell: the maths is :class:`fts_sim.plant.FtsPlant`.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from . import inline_loop, parameters, process, qos, stamps
+from .wire import JointStateWire, decode
+from fts_sim.plant import FtsPlant
+
+
+class SimulatorNode(Node):
+    def __init__(self, name: str = "simulator", namespace: str = "", **kw: Any) -> None:
+        super().__init__(name, namespace=namespace, **kw)
+        self.p = parameters.declare_parameters(self, ["simulator"])
+        self.plant = FtsPlant(self.p)
+        self.ts_ns = int(round(self.p["sample_time"] * 1e9))
+        self.lockstep = self.p["mode"] == "lockstep"
+        self.spindle_div = self.p["spindle_divider"]
+        self.clock_div = self.p["clock_divider"]
+        self.max_samples = self.p["max_samples"]
+
+        self.pub_enc = self.create_publisher(JointState, "encoder", qos.QOS_SAMPLES)
+        self.pub_spindle = self.create_publisher(JointState, "spindle", qos.QOS_PHASE)
+        self.pub_clock = self.create_publisher(Clock, "/clock", qos.QOS_CLOCK)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.QOS_DIAG)
+        self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, qos.QOS_SAMPLES, raw=True)
+        self.create_service(Trigger, "~/stop", self._srv_stop)
+        self.create_timer(1.0, self.publish_diagnostics)
+        parameters.live_parameter_guard(self, self.p, self._apply_live)
+
+        # messages are built once and mutated per sample (a JointState costs ~5 us to build)
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        self._enc_bytes = b""
+        self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
+        self._spd = JointState(name=["spindle"], position=[0.0], velocity=[0.0])
+        self._clk = Clock()
+        self.k = -1                # last sample published
+        self.u_last = 0.0
+        self.started = False
+        self.stopped = False
+        self.stale_commands = 0    # wrong stamp in lockstep (duplicate / out of order)
+        self.late_commands = 0
+        self.missing_commands = 0
+        self._got_command_for = -1
+        self._newest_cmd = -1
+        self._t0 = 0.0
+        self._wall_start = 0.0
+        self._sent_at = 0.0
+        self.resent = 0            # lockstep re-publications of an unanswered sample
+
+    # -- per sample ---------------------------------------------------------------
+    def publish_sample(self) -> None:
+        plant = self.plant
+        k = plant.k
+        self.k = k
+        t_ns = k * self.ts_ns
+        # the encoder goes first: it is what the controller answers; the slower topics follow
+        # (receivers extrapolate the phase from the previous spindle message, exact at constant speed)
+        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
+        self.pub_enc.publish(self._enc_bytes)
+        self._sent_at = time.monotonic()
+        sp = plant.spindle
+        if k % self.spindle_div == 0:
+            m = self._spd
+            stamps.set_stamp(m.header.stamp, t_ns)
+            m.position[0] = sp.theta
+            m.velocity[0] = sp.omega
+            self.pub_spindle.publish(m)
+        if k % self.clock_div == 0:
+            stamps.set_stamp(self._clk.clock, t_ns)
+            self.pub_clock.publish(self._clk)
+
+    def on_command(self, raw: bytes) -> None:
+        got = self._cmd.unpack(raw)
+        if got is None:                      # another layout: the general decoder
+            msg = decode(raw)
+            if len(msg.effort) < 1:
+                self.stale_commands += 1
+                return
+            t_ns, u = stamps.stamp_ns(msg.header.stamp), msg.effort[0]
+        else:
+            t_ns, u = got[0], got[1][1]
+        k = t_ns // self.ts_ns
+        if self.stopped:
+            return
+        if self.lockstep:
+            if k != self.k or k == self._got_command_for:
+                self.stale_commands += 1
+                return
+            self._got_command_for = k
+            self.u_last = u
+            self.plant.apply(self.u_last)
+            if self.max_samples and self.plant.k >= self.max_samples:
+                self.stopped = True
+                return
+            self.publish_sample()
+        else:
+            if k <= self._newest_cmd or k > self.k:
+                self.stale_commands += 1     # older than one already applied, or from the future
+                return
+            if k < self.k:                   # after its sample's deadline: a DAC takes it when it comes
+                self.late_commands += 1
+            self._newest_cmd = k
+            self._got_command_for = k
+            self.u_last = u
+
+    def tick(self, now: float) -> float | None:
+        """Free-running pacing: publish every sample whose wall time has come; seconds to the next.
+
+        In lockstep: re-publish the pending sample (and the spindle phase at it) when its
+        command is overdue, so a controller restarted after a crash picks the run up.
+        """
+        if not self.started or self.stopped:
+            return None
+        if self.lockstep:
+            rs = self.p["resend_timeout"]
+            if not rs:
+                return None
+            if now - self._sent_at >= rs:
+                sp = self.plant.spindle
+                m = self._spd
+                stamps.set_stamp(m.header.stamp, self.k * self.ts_ns)
+                m.position[0] = sp.theta
+                m.velocity[0] = sp.omega
+                self.pub_spindle.publish(m)
+                self.pub_enc.publish(self._enc_bytes)  # the same sample, the same reading
+                self.resent += 1
+                self._sent_at = now
+            return max(self._sent_at + rs - now, 0.0)
+        ts = self.p["sample_time"] / self.p["rate_factor"]
+        while now >= self._t0 + (self.plant.k + 1) * ts:
+            if self._got_command_for != self.k:
+                self.missing_commands += 1       # hold the last command
+            self.plant.apply(self.u_last)
+            if self.max_samples and self.plant.k >= self.max_samples:
+                self.stopped = True
+                return None
+            self.publish_sample()
+        return self._t0 + (self.plant.k + 1) * ts - now
+
+    def start(self) -> None:
+        self.started = True
+        self._wall_start = time.monotonic()
+        self._t0 = self._wall_start
+        self.publish_sample()
+
+    @property
+    def done(self) -> bool:
+        return self.stopped
+
+    def hot(self) -> list:
+        """Subscriptions taken inline, every sample."""
+        return [(self.sub_cmd, self.on_command)]
+
+    # -- slow path ----------------------------------------------------------------
+    def rate(self) -> float:
+        wall = time.monotonic() - self._wall_start if self.started else 0.0
+        return self.plant.k / wall if wall > 0 else 0.0
+
+    def status(self) -> DiagnosticStatus:
+        level = DiagnosticStatus.OK
+        msg = "running" if self.started and not self.stopped else ("stopped" if self.stopped else "waiting for peers")
+        if not self.lockstep and (self.missing_commands or self.late_commands):
+            level = DiagnosticStatus.WARN
+            msg += f", {self.missing_commands} missing / {self.late_commands} late commands"
+        values = {"mode": self.p["mode"], "scenario": self.p["scenario"], "samples": self.plant.k,
+                  "sim_time_s": f"{self.plant.t:.4f}", "rate_samples_per_s": f"{self.rate():.0f}",
+                  "late_commands": self.late_commands, "missing_commands": self.missing_commands,
+                  "stale_commands": self.stale_commands, "resent_samples": self.resent}
+        return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}", message=msg,
+                                hardware_id="fts_sim", values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def publish_diagnostics(self) -> None:
+        arr = DiagnosticArray(status=[self.status()])
+        stamps.set_stamp(arr.header.stamp, max(self.k, 0) * self.ts_ns)
+        self.pub_diag.publish(arr)
+
+    def _apply_live(self, p: dict) -> None:
+        if p["spindle.rpm"] != self.p["spindle.rpm"]:
+            self.plant.spindle.set_rpm(p["spindle.rpm"], self.plant.t)   # angle stays continuous
+            self.get_logger().info(f"spindle speed {p['spindle.rpm']} rpm from t = {self.plant.t:.4f} s")
+
+    def _srv_stop(self, request, response):
+        self.stopped = True
+        response.success = True
+        response.message = f"stopped after {self.plant.k} samples"
+        return response
+
+
+def settle(ex, seconds: float = 1.0) -> None:
+    """Free-running starts the wall clock at once: give the reliable readers just matched time to
+    finish their handshake first (their first samples otherwise come tens of ms late)."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end and rclpy.ok():
+        ex.spin_once(timeout_sec=0.02)
+
+
+def _wait_for_peers(node: SimulatorNode, ex) -> int | None:
+    n = node.p["expect_subscribers"]
+    if not inline_loop.wait_for_subscribers([(node.pub_enc, n), (node.pub_spindle, n)], ex, node.p["start_timeout"]):
+        node.get_logger().error("peers did not appear: no start")
+        return 1
+    if node.lockstep:
+        while node.sub_cmd.get_publisher_count() < 1 and rclpy.ok():
+            ex.spin_once(timeout_sec=0.02)
+    else:
+        settle(ex)
+    node.start()
+    return None
+
+
+def _report(node: SimulatorNode, ex) -> None:
+    node.publish_diagnostics()
+    node.get_logger().info(f"done: {node.plant.k} samples, {node.rate():.0f} samples/s, "
+                           f"{node.missing_commands} missing, {node.late_commands} late, "
+                           f"{node.stale_commands} stale commands")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point (ros2 run fts_control simulator)."""
+    return process.run_node("simulator", SimulatorNode, argv, prepare=_wait_for_peers, done=lambda n: n.done,
+                       finish=_report)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

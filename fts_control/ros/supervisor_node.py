@@ -1,0 +1,239 @@
+"""The supervisor node: iteration boundaries, per-iteration metrics, the end of the run.
+
+    ros2 run fts_control supervisor --ros-args --params-file config/scenarios/nominal.yaml -p iterations:=10
+
+* Watches the spindle phase; every index (theta wrapping 2 pi -> 0, i.e. one
+  revolution; ``samples_per_iteration`` defines the ILC memory, not the boundary)
+  closes iteration n and announces it on ``iteration_boundary`` (reliable,
+  latched): name = [iteration, revolution, learn].  The announcement of iteration n
+  arms the controller's learning at the *next* index, so a learning update always
+  falls on the exact sample of the index whatever the transport delay; it starts by
+  announcing iteration 0 (arming the first boundary).
+* Computes e_max, e_rms and % of the reference peak of every iteration from the
+  encoder and the reference z(theta) (the same tool path and metric code as the
+  controller and the offline experiment), and from the simulator's ground truth
+  when the encoder message carries it; publishes them on ``metrics`` (JointState:
+  named numeric fields that plot in PlotJuggler / rqt_plot) and ``/diagnostics``;
+  prints and logs one line per iteration.
+* After ``iterations`` (or on convergence) it stops the run (calls the simulator's
+  ``~/stop`` and exits), freezes learning, or continues (``on_done``).
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import SetBool, Trigger
+
+from ..core import reference
+from . import parameters, process, qos, spindle_input, stamps
+from ..core.metrics import ErrorAccumulator, IterationMetrics, header, row
+from .wire import JointStateWire, decode
+
+PI = math.pi
+METRIC_FIELDS = ["iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e_rms_pct", "e_max_true_nm",
+                 "e_rms_true_nm"]
+
+
+class SupervisorNode(Node):
+    def __init__(self, name: str = "supervisor", namespace: str = "", print_table: bool = True,
+                 controller_name: str = "controller", simulator_name: str = "simulator", **kw: Any) -> None:
+        super().__init__(name, namespace=namespace, **kw)
+        self.p = parameters.declare_parameters(self, ["supervisor"])
+        self.path = reference.build(self.p)
+        self.print_table = print_table
+        # off the lockstep path: as its own process it takes the encoder in batches (fewer wake-ups)
+        self.min_period = 0.002
+        self.pub_boundary = self.create_publisher(JointState, "iteration_boundary", qos.QOS_LATCHED)
+        self.pub_metrics = self.create_publisher(JointState, "metrics", qos.QOS_METRICS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.QOS_DIAG)
+        self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES, raw=True)
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, qos.QOS_PHASE)
+        self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
+        # tool paths handed over by the CNC, switched in at an index for controller and supervisor alike
+        self.sub_tool_path = self.create_subscription(String, "tool_path", self.on_tool_path, qos.QOS_LATCHED)
+        self.pub_active_path = self.create_publisher(String, "active_tool_path", qos.QOS_LATCHED)
+        self._requested_path: tuple[str, Any] | None = None
+        self._scheduled_path: tuple[int, Any] | None = None
+        self.path_error = ""
+        self.cli_stop = self.create_client(Trigger, f"{simulator_name}/stop")
+        self.cli_learning = self.create_client(SetBool, f"{controller_name}/set_learning")
+        self.create_timer(1.0, self.publish_diagnostics)
+
+        self.acc = ErrorAccumulator()
+        self.acc_true = ErrorAccumulator()
+        self.iteration = 1            # the iteration being measured
+        self.revolution = 0
+        self.results: list[tuple[IterationMetrics, IterationMetrics | None]] = []
+        self.learn = True
+        self.finished = False
+        self.done = False             # the node's own work is over (on_done = stop)
+        self.missed_samples = 0
+        self.duplicates = 0
+        self.no_phase = 0
+        self._theta_prev = math.nan
+        self._k_prev = -1
+        self.ts_ns = int(round(self.p["sample_time"] * 1e9))
+        self._boundary = JointState(name=["iteration", "revolution", "learn"], position=[0.0, 0.0, 1.0])
+        self._metrics = JointState(name=list(METRIC_FIELDS), position=[0.0] * len(METRIC_FIELDS))
+        self.announce(0, 0, 0)        # arms the first boundary
+        if self.print_table:
+            print(header() + f" {'true e_max':>10} {'true e_rms':>10}", flush=True)
+
+    # -- per sample -------------------------------------------------------------------
+    def hot(self) -> list:
+        """Subscriptions taken inline, every sample (spindle first: its phase serves the encoder sample)."""
+        return [(self.sub_spindle, self.on_spindle), (self.sub_enc, self.on_encoder)]
+
+    def on_spindle(self, msg: JointState) -> None:
+        self.spindle.on_message(msg)
+
+    def on_encoder(self, raw: bytes) -> None:
+        if self.finished:
+            return
+        got = self._enc.unpack(raw)
+        if got is not None:
+            t_ns, pos = got
+        else:                                        # another layout: the general decoder
+            msg = decode(raw)
+            t_ns, pos = stamps.stamp_ns(msg.header.stamp), tuple(msg.position)
+            if not pos:
+                return
+        theta = self.spindle.theta_at(t_ns)
+        if theta is None or not 0.0 <= theta < 2 * PI:
+            self.no_phase += 1
+            return
+        k = t_ns // self.ts_ns
+        if k <= self._k_prev:
+            self.duplicates += 1             # a re-published or out-of-order sample: counted once
+            return
+        if self._k_prev >= 0 and k != self._k_prev + 1:
+            self.missed_samples += max(k - self._k_prev - 1, 0)
+        self._k_prev = k
+        if theta < self._theta_prev - PI:
+            self.end_iteration(t_ns)
+            if self.finished:
+                return
+        self._theta_prev = theta
+        yd = self.path.eval(theta)[0]
+        self.acc.add(pos[0] - yd, yd)
+        if len(pos) > 1:
+            self.acc_true.add(pos[1] - yd, yd)
+
+    def on_tool_path(self, msg: String) -> None:
+        """A new tool path (YAML map of reference.* parameters): validated now, switched at the next index + 1."""
+        try:
+            path, given = reference.from_spec(msg.data, self.p)
+        except ValueError as exc:
+            self.path_error = str(exc)
+            self.get_logger().error(f"tool path refused: {exc}")
+            return
+        self.path_error = ""
+        self._requested_path = ({k: v for k, v in given.items() if k.startswith("reference.")}, path)
+        self.get_logger().info(f"tool path accepted ({path.fingerprint[:60]}), switching in at the next-but-one index")
+
+    # -- per iteration ----------------------------------------------------------------
+    def announce(self, iteration: int, revolution: int, t_ns: int) -> None:
+        b = self._boundary
+        stamps.set_stamp(b.header.stamp, t_ns)
+        b.position[0] = float(iteration)
+        b.position[1] = float(revolution)
+        b.position[2] = 1.0 if self.learn else 0.0
+        self.pub_boundary.publish(b)
+
+    def end_iteration(self, t_ns: int) -> None:
+        n = self.iteration
+        peak = self.path.peak
+        m = self.acc.result(n, peak)
+        mt = self.acc_true.result(n, peak) if self.acc_true.n else None
+        self.acc.reset()
+        self.acc_true.reset()
+        self.results.append((m, mt))
+        self.revolution += 1
+        self.iteration += 1
+        sched = self._scheduled_path
+        if sched is not None and self.revolution >= sched[0]:
+            self.path = sched[1]                  # the controller switches at this same index
+            self._scheduled_path = None
+        if self._requested_path is not None:
+            # announced one revolution ahead, so the controller has it before that index
+            given, path = self._requested_path
+            self._requested_path = None
+            self._scheduled_path = (self.revolution + 1, path)
+            text = yaml.safe_dump({**given, "from_revolution": self.revolution + 1}, default_flow_style=False)
+            self.pub_active_path.publish(String(data=text))
+        last = self.p["iterations"] and n >= self.p["iterations"]
+        converged = self._converged()
+        if (last or converged) and self.p["on_done"] == "freeze" and self.learn:
+            self.learn = False
+            if self.cli_learning.service_is_ready():
+                self.cli_learning.call_async(SetBool.Request(data=False))
+        self.announce(n, self.revolution, t_ns)
+        mm = self._metrics
+        stamps.set_stamp(mm.header.stamp, t_ns)
+        vals = [float(n), float(m.samples), m.e_max_nm, m.e_rms_nm, m.e_max_pct, m.e_rms_pct,
+                mt.e_max_nm if mt else math.nan, mt.e_rms_nm if mt else math.nan]
+        for i, v in enumerate(vals):
+            mm.position[i] = v
+        self.pub_metrics.publish(mm)
+        line = row(m) + (f" {mt.e_max_nm:>10.2f} {mt.e_rms_nm:>10.2f}" if mt else "")
+        if self.print_table:
+            print(line, flush=True)
+        self.get_logger().info(f"iteration {n}: e_max {m.e_max_nm:.2f} nm, e_rms {m.e_rms_nm:.2f} nm "
+                               f"({m.e_rms_pct:.3f} % of peak), {m.samples} samples")
+        self.publish_diagnostics()
+        if (last or converged) and self.p["on_done"] == "stop":
+            self.finished = True
+            if self.cli_stop.service_is_ready():
+                fut = self.cli_stop.call_async(Trigger.Request())
+                fut.add_done_callback(lambda _f: setattr(self, "done", True))
+            else:
+                self.done = True
+
+    def _converged(self) -> bool:
+        tol, w = self.p["convergence_rms_nm"], self.p["convergence_window"]
+        if tol <= 0 or len(self.results) <= w:
+            return False
+        recent = [m.e_rms_nm for m, _ in self.results[-(w + 1):]]
+        return max(recent) - min(recent) < tol
+
+    def status(self) -> DiagnosticStatus:
+        values: dict[str, Any] = {"iteration": self.iteration, "learning": self.learn,
+                                  "missed_samples": self.missed_samples, "duplicate_samples": self.duplicates, "samples_without_phase": self.no_phase,
+                                  "tool_path": self.path.fingerprint[:80], "tool_path_error": self.path_error}
+        if self.results:
+            m, mt = self.results[-1]
+            values.update(last_iteration=m.iteration, e_max_nm=f"{m.e_max_nm:.3f}", e_rms_nm=f"{m.e_rms_nm:.3f}",
+                          e_rms_pct=f"{m.e_rms_pct:.4f}")
+        level = DiagnosticStatus.WARN if (self.missed_samples or self.no_phase) else DiagnosticStatus.OK
+        msg = "finished" if self.finished else f"measuring iteration {self.iteration}"
+        return DiagnosticStatus(level=level, name=self.get_fully_qualified_name(), message=msg,
+                                hardware_id="fts_control",
+                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def publish_diagnostics(self) -> None:
+        self.pub_diag.publish(DiagnosticArray(status=[self.status()]))
+
+
+def _flush(node: SupervisorNode, ex) -> None:
+    for _ in range(20):           # let the last messages go out
+        if not rclpy.ok():
+            break
+        ex.spin_once(timeout_sec=0.01)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point (ros2 run fts_control supervisor)."""
+    return process.run_node("supervisor", SupervisorNode, argv, done=lambda n: n.done, finish=_flush)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Offline tools on the core: experiment, identification, recording, report, command-line parsing."""

@@ -1,0 +1,371 @@
+"""Record the cell's topics (docs/interfaces.md) into a rosbag2 folder, without a ROS install.
+
+    python -m fts_control.tools.recording OUT_DIR [--scenario nominal] [--controller ilc_asmc] [--iterations 10]
+
+:class:`BagRecorder` writes sqlite3 (default) or mcap through ``rosbags`` with the
+ROS 2 Jazzy typestore.  The per-sample JointState messages have a fixed layout, so
+each topic's message is serialized once by the typestore as a template and later
+messages only re-pack the stamp and the float64 slots (one ``struct`` call, 0.5 us
+instead of about 10 us for building and serializing a message object).
+
+:func:`record_offline` runs the offline experiment's loop (the same order of
+operations and the same classes as :func:`fts_control.tools.experiment.run`, which does
+not hand the encoder reading to its callback) and records every sample, plus the
+iteration boundary and the metrics at each iteration end.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from ..core.metrics import ErrorAccumulator, IterationMetrics
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+CLOCK = "rosgraph_msgs/msg/Clock"
+
+#: Joint names of each JointState topic, in the order of the contract.
+NAMES: dict[str, tuple[str, ...]] = {
+    "encoder": ("fts_z", "fts_z_true"),
+    "spindle": ("spindle",),
+    "command": ("fts_piezo",),
+    "controller_state": ("eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"),
+    "iteration_boundary": ("iteration", "revolution"),
+    "metrics": ("iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e_rms_pct",
+                "e_max_true_nm", "e_rms_true_nm"),
+}
+#: Every topic of the contract and its type (relative names live in the cell's namespace).
+TYPES: dict[str, str] = {**{name: JOINT_STATE for name in NAMES}, "/diagnostics": DIAGNOSTIC_ARRAY,
+                         "/clock": CLOCK}
+#: Bag custom_data key for the reference peak (m) that the % metrics divide by.
+PEAK_KEY = "fts_control.reference_peak"
+#: Bag custom_data key for the sample time (s).
+SAMPLE_TIME_KEY = "fts_control.sample_time"
+BAG_VERSION = 8          # rosbag2 metadata version written by ROS 2 Jazzy
+
+_SEC = 0x1234_5678       # template sentinels, found again in the serialized bytes
+_NSEC = 0x0ABC_DEF1
+
+
+def topic_name(namespace: str, topic: str) -> str:
+    """Absolute topic name: relative contract names go under ``namespace``; /clock, /diagnostics stay."""
+    if topic.startswith("/"):
+        return topic
+    ns = namespace.strip("/")
+    return f"/{ns}/{topic}" if ns else f"/{topic}"
+
+
+def _header(typestore: Any, sec: int, nsec: int) -> Any:
+    t = typestore.types
+    return t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="")
+
+
+def _sentinel(i: int) -> float:
+    return float.fromhex(f"0x1.{i + 1:03x}9e3779b97p+77")
+
+
+class _Template:
+    """A message serialized once by the typestore; ``pack`` re-fills its stamp and numeric slots."""
+
+    def __init__(self, typestore: Any, typename: str, msg: Any, slots: list[tuple[str, float | int]]) -> None:
+        raw = bytes(typestore.serialize_cdr(msg, typename, little_endian=True))
+        found = []
+        for code, value in slots:
+            pat = struct.pack("<" + code, value)
+            at = raw.find(pat)
+            if at < 0 or raw.find(pat, at + 1) >= 0:
+                raise RuntimeError(f"cannot locate slot {code}={value!r} in the {typename} template")
+            found.append((at, code))
+        if [c for _, c in sorted(found)] != [c for c, _ in slots]:
+            raise RuntimeError(f"slots of the {typename} template are not in serialization order")
+        fmt, pos = "<", 0
+        args: list[bytes | None] = []      # constant byte runs in place, None where a value goes
+        for at, code in sorted(found):
+            if at < pos:
+                raise RuntimeError(f"overlapping slots in the {typename} template")
+            if at > pos:
+                fmt += f"{at - pos}s"
+                args.append(raw[pos:at])
+            fmt += code
+            args.append(None)
+            pos = at + struct.calcsize("<" + code)
+        if pos < len(raw):
+            fmt += f"{len(raw) - pos}s"
+            args.append(raw[pos:])
+        self._struct = struct.Struct(fmt)
+        assert self._struct.size == len(raw)
+        self._args = args
+        self._var = tuple(i for i, a in enumerate(args) if a is None)
+        self.size = len(raw)
+
+    def pack(self, *values: float | int) -> bytes:
+        """The message with ``values`` in the slots (in the order given at construction)."""
+        args = self._args.copy()
+        for i, v in zip(self._var, values):
+            args[i] = v
+        return self._struct.pack(*args)
+
+    def unpack(self, raw: bytes | memoryview) -> tuple | None:
+        """The slot values of a message of this exact layout, or None if ``raw`` has another layout."""
+        if len(raw) != self.size:
+            return None
+        vals = self._struct.unpack(raw)
+        for a, v in zip(self._args, vals):
+            if a is not None and a != v:
+                return None
+        return tuple(vals[i] for i in self._var)
+
+
+def _joint_state_template(typestore: Any, names: tuple[str, ...], fields: Iterable[str]) -> _Template:
+    """Template of a JointState with ``names`` and one float64 per name in each of ``fields``."""
+    import numpy as np
+    t = typestore.types
+    n = len(names)
+    arrays, slots, i = {}, [("i", _SEC), ("I", _NSEC)], 0
+    for field in ("position", "velocity", "effort"):
+        if field in fields:
+            vals = [_sentinel(i + j) for j in range(n)]
+            i += n
+            slots += [("d", v) for v in vals]
+            arrays[field] = np.array(vals, dtype=np.float64)
+        else:
+            arrays[field] = np.zeros(0, dtype=np.float64)
+    msg = t[JOINT_STATE](header=_header(typestore, _SEC, _NSEC), name=list(names), **arrays)
+    return _Template(typestore, JOINT_STATE, msg, slots)
+
+
+class BagRecorder:
+    """Write the cell's topics (docs/interfaces.md) into a new rosbag2 folder ``path``.
+
+    ``sample()`` once per 10 kHz sample: encoder and command every sample, spindle every
+    ``spindle_divider``, controller_state every ``state_divider``, /clock every
+    ``clock_divider`` samples, /diagnostics every ``diagnostics_divider`` samples and at
+    each ``boundary()``.  ``omit`` names topics not to record (as in the contract).
+    Stamps are integer nanoseconds of sim time; header.stamp = the bag's log time.
+    """
+
+    def __init__(self, path: str | Path, namespace: str = "", spindle_divider: int = 10, state_divider: int = 10,
+                 *, clock_divider: int = 10, diagnostics_divider: int = 10_000, storage: str = "sqlite3",
+                 omit: Iterable[str] = (), custom_data: Mapping[str, str] | None = None,
+                 node_name: str = "offline_experiment") -> None:
+        for name, d in (("spindle_divider", spindle_divider), ("state_divider", state_divider),
+                        ("clock_divider", clock_divider), ("diagnostics_divider", diagnostics_divider)):
+            if int(d) < 1:
+                raise ValueError(f"{name} must be >= 1, got {d!r}")
+        omit = set(omit)
+        unknown = omit - set(TYPES)
+        if unknown:
+            raise ValueError(f"unknown topic(s) to omit: {sorted(unknown)}; the contract has {sorted(TYPES)}")
+        plugins = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+        if storage not in plugins:
+            raise ValueError(f"storage must be one of {sorted(plugins)}, got {storage!r}")
+        self.path = Path(path)
+        self.namespace = namespace
+        self.spindle_divider, self.state_divider = int(spindle_divider), int(state_divider)
+        self.clock_divider, self.diagnostics_divider = int(clock_divider), int(diagnostics_divider)
+        self.node_name = node_name
+        self.typestore = ts = get_typestore(Stores.ROS2_JAZZY)
+        self.writer = Writer(self.path, version=BAG_VERSION, storage_plugin=plugins[storage])
+        for key, value in (custom_data or {}).items():
+            self.writer.set_custom_data(key, str(value))
+        self.writer.open()
+        self.conn: dict[str, Any] = {}
+        for topic, typ in TYPES.items():
+            if topic not in omit:
+                self.conn[topic] = self.writer.add_connection(topic_name(namespace, topic), typ, typestore=ts)
+        fields = {"encoder": ("position",), "spindle": ("position", "velocity"), "command": ("position", "effort"),
+                  "controller_state": ("position",)}
+        self._tpl = {topic: _joint_state_template(ts, NAMES[topic], f) for topic, f in fields.items()}
+        t = ts.types
+        clock = t[CLOCK](clock=t["builtin_interfaces/msg/Time"](sec=_SEC, nanosec=_NSEC))
+        self._tpl["/clock"] = _Template(ts, CLOCK, clock, [("i", _SEC), ("I", _NSEC)])
+        self._write = self.writer.write
+        self._c = [self.conn.get(x) for x in ("encoder", "command", "spindle", "controller_state", "/clock")]
+        self._p = [self._tpl[x].pack for x in ("encoder", "command", "spindle", "controller_state", "/clock")]
+        self.samples = 0
+        self.iteration = 0
+        self.closed = False
+
+    # -- per sample -----------------------------------------------------------
+    def sample(self, k: int, t_ns: int, y_meas: float, y_true: float, theta: float, omega: float, y_d: float,
+               u: float, eta_hat: float, sigma: float, u_ilc: float, x1_hat: float, x2_hat: float) -> None:
+        """Record sample k at sim time t_ns (SI values)."""
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        write = self._write
+        c_enc, c_cmd, c_sp, c_st, c_clk = self._c
+        p_enc, p_cmd, p_sp, p_st, p_clk = self._p
+        if c_enc is not None:
+            write(c_enc, t_ns, p_enc(sec, nsec, y_meas, y_true))
+        if c_sp is not None and k % self.spindle_divider == 0:
+            write(c_sp, t_ns, p_sp(sec, nsec, theta, omega))
+        if c_cmd is not None:
+            write(c_cmd, t_ns, p_cmd(sec, nsec, y_d, u))
+        if c_st is not None and k % self.state_divider == 0:
+            write(c_st, t_ns, p_st(sec, nsec, eta_hat, sigma, u_ilc, x1_hat, x2_hat))
+        if c_clk is not None and k % self.clock_divider == 0:
+            write(c_clk, t_ns, p_clk(sec, nsec))
+        if k % self.diagnostics_divider == 0:
+            self.diagnostics(t_ns, "running", [("sample", str(k)), ("iteration", str(self.iteration + 1))])
+        self.samples += 1
+
+    # -- events ---------------------------------------------------------------
+    def _joint_state(self, topic: str, t_ns: int, values: list[float]) -> None:
+        conn = self.conn.get(topic)
+        if conn is None:
+            return
+        import numpy as np
+        t = self.typestore.types
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        msg = t[JOINT_STATE](header=_header(self.typestore, sec, nsec), name=list(NAMES[topic]),
+                             position=np.array(values, dtype=np.float64), velocity=np.zeros(0), effort=np.zeros(0))
+        self.writer.write(conn, t_ns, self.typestore.serialize_cdr(msg, JOINT_STATE, little_endian=True))
+
+    def boundary(self, iteration: int, revolution: int, t_ns: int) -> None:
+        """Iteration ``iteration`` (1-based) ended; revolution ``revolution`` starts at t_ns."""
+        self._joint_state("iteration_boundary", t_ns, [float(iteration), float(revolution)])
+        self.iteration = iteration
+        self.diagnostics(t_ns, f"iteration {iteration} ended", [("iteration", str(iteration)),
+                                                                 ("revolution", str(revolution))])
+
+    def metrics(self, enc: IterationMetrics | None, true: IterationMetrics | None, t_ns: int) -> None:
+        """The metrics of one iteration, from the encoder (``enc``) and the true position (``true``)."""
+        ref = enc if enc is not None else true
+        if ref is None:
+            raise ValueError("metrics() needs at least one of enc, true")
+        nan = math.nan
+        self._joint_state("metrics", t_ns, [
+            float(ref.iteration), float(ref.samples),
+            enc.e_max_nm if enc else nan, enc.e_rms_nm if enc else nan,
+            enc.e_max_pct if enc else nan, enc.e_rms_pct if enc else nan,
+            true.e_max_nm if true else nan, true.e_rms_nm if true else nan])
+
+    def diagnostics(self, t_ns: int, message: str, values: Iterable[tuple[str, str]] = (), level: int = 0) -> None:
+        """One /diagnostics DiagnosticArray with this recorder's status (level 0 OK, 1 WARN, 2 ERROR)."""
+        conn = self.conn.get("/diagnostics")
+        if conn is None:
+            return
+        t = self.typestore.types
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        status = t["diagnostic_msgs/msg/DiagnosticStatus"](
+            level=level, name=f"{self.namespace.strip('/') or 'fts'}: {self.node_name}", message=message,
+            hardware_id="fts_sim", values=[t["diagnostic_msgs/msg/KeyValue"](key=k, value=v) for k, v in values])
+        msg = t[DIAGNOSTIC_ARRAY](header=_header(self.typestore, sec, nsec), status=[status])
+        self.writer.write(conn, t_ns, self.typestore.serialize_cdr(msg, DIAGNOSTIC_ARRAY, little_endian=True))
+
+    def close(self) -> None:
+        """Finish the bag (writes metadata.yaml); idempotent."""
+        if not self.closed:
+            self.closed = True
+            self.writer.close()
+
+    def __enter__(self) -> "BagRecorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def record_offline(p: Mapping[str, Any], iterations: int, path: str | Path, *, namespace: str = "",
+                   storage: str = "sqlite3", spindle_divider: int = 10, state_divider: int = 10,
+                   max_samples: int | None = None, omit: Iterable[str] = (),
+                   ) -> list[tuple[IterationMetrics, IterationMetrics]]:
+    """Run ``p['law']`` on the scenario ``p`` for ``iterations`` and record it into the bag ``path``.
+
+    The loop is :func:`fts_control.tools.experiment.run`'s (measure, control, metrics on the
+    true position, apply), so the true-position metrics are run()'s to the last digit.
+    ``max_samples`` stops early (a truncated recording).  Returns, per completed
+    iteration, (encoder metrics, true-position metrics).
+    """
+    from fts_sim.plant import FtsPlant  # noqa: WPS433 - the plant is the simulator's
+
+    from ..core.controller import Controller
+
+    plant = FtsPlant(p)
+    ctrl = Controller(p)
+    path_eval = ctrl.path.eval
+    peak = ctrl.path.peak
+    acc, acc_enc = ErrorAccumulator(), ErrorAccumulator()
+    sp = plant.spindle
+    law, obs = ctrl.law, ctrl.observer
+    has_sigma = hasattr(law, "sigma")
+    ts = plant.ts
+    nan = math.nan
+    rev0 = sp.revolution
+    it = 1
+    out: list[tuple[IterationMetrics, IterationMetrics]] = []
+    custom = {PEAK_KEY: repr(peak), SAMPLE_TIME_KEY: repr(ts), "fts_control.law": str(p["law"]),
+              "fts_control.scenario": str(p.get("scenario", ""))}
+    with BagRecorder(path, namespace, spindle_divider, state_divider, storage=storage, omit=omit,
+                     custom_data=custom) as rec:
+        sample = rec.sample
+        while it <= iterations and (max_samples is None or rec.samples < max_samples):
+            k = plant.k
+            theta, omega = sp.theta, sp.omega
+            y_true = plant.x[plant.out_index]
+            y_meas = plant.measure()
+            u = ctrl.step(y_meas, theta, omega)
+            yd = path_eval(theta)[0]
+            acc.add(y_true - yd, yd)
+            acc_enc.add(y_meas - yd, yd)
+            post = obs._post              # x_{k|k}: the filtered estimate at t_k
+            sample(k, round(k * ts * 1e9), y_meas, y_true, theta, omega, yd, u, ctrl.eta_hat,
+                   law.sigma if has_sigma else nan, ctrl.u_ilc, post[0], post[1])
+            plant.apply(u)
+            if sp.revolution != rev0:
+                rev0 = sp.revolution
+                t_ns = round(plant.k * ts * 1e9)
+                m_enc, m_true = acc_enc.result(it, peak), acc.result(it, peak)
+                rec.boundary(it, rev0, t_ns)
+                rec.metrics(m_enc, m_true, t_ns)
+                out.append((m_enc, m_true))
+                acc.reset()
+                acc_enc.reset()
+                it += 1
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ..core import params as P
+    from ..core.metrics import header, row
+
+    ap = argparse.ArgumentParser(prog="python -m fts_control.tools.recording", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", help="new rosbag2 folder (must not exist)")
+    ap.add_argument("--scenario", default="nominal")
+    ap.add_argument("--controller", default="ilc_asmc", choices=P.LAWS)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--profile", default="tuned")
+    ap.add_argument("--namespace", default="")
+    ap.add_argument("--storage", default="sqlite3", choices=("sqlite3", "mcap"))
+    ap.add_argument("--max-samples", type=int, default=None, help="stop after this many samples (truncated bag)")
+    a = ap.parse_args(argv)
+    if Path(a.out).exists():
+        print(f"error: {a.out} exists already; rosbag2 folders are never overwritten", file=sys.stderr)
+        return 2
+    try:
+        p = P.load(a.scenario, a.profile, overrides={"law": a.controller})
+    except (P.ParameterError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    res = record_offline(p, a.iterations, a.out, namespace=a.namespace, storage=a.storage,
+                         max_samples=a.max_samples)
+    dt = time.perf_counter() - t0
+    print("true position:")
+    print(header())
+    for _, m in res:
+        print(row(m))
+    print(f"recorded {a.out} ({a.storage}) in {dt:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
