@@ -15,19 +15,10 @@ import sys
 import time
 from pathlib import Path
 
-#: (relative topic, type, QoS name in fts_control.ros.qos)
-TOPICS = [
-    ("encoder", "sensor_msgs/msg/JointState", "QOS_SAMPLES"),
-    ("command", "sensor_msgs/msg/JointState", "QOS_SAMPLES"),
-    ("spindle", "sensor_msgs/msg/JointState", "QOS_PHASE"),
-    ("controller_state", "sensor_msgs/msg/JointState", "QOS_STATE"),
-    ("iteration_boundary", "sensor_msgs/msg/JointState", "QOS_LATCHED"),
-    ("metrics", "sensor_msgs/msg/JointState", "QOS_METRICS"),
-    ("tool_path", "std_msgs/msg/String", "QOS_LATCHED"),
-    ("active_tool_path", "std_msgs/msg/String", "QOS_LATCHED"),
-    ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "QOS_DIAG"),
-    ("/clock", "rosgraph_msgs/msg/Clock", "QOS_CLOCK"),
-]
+from . import topics
+
+#: (relative topic, type, QoS name in fts_control.ros.qos): every topic of the contract
+TOPICS = [(t.name, t.type, t.qos) for t in topics.TOPICS]
 
 
 def _msg_class(typename: str):

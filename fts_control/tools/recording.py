@@ -1,12 +1,13 @@
-"""Record the cell's topics (docs/interfaces.md) into a rosbag2 folder, without a ROS install.
+"""Record the cell's topics (the topic table, :mod:`fts_control.ros.topics`) into a rosbag2 folder, without a ROS install.
 
     python -m fts_control.tools.recording OUT_DIR [--scenario nominal] [--controller ilc_asmc] [--iterations 10]
 
 :class:`BagRecorder` writes sqlite3 (default) or mcap through ``rosbags`` with the
 ROS 2 Jazzy typestore.  The per-sample JointState messages have a fixed layout, so
-each topic's message is serialized once by the typestore as a template and later
-messages only re-pack the stamp and the float64 slots (one ``struct`` call, 0.5 us
-instead of about 10 us for building and serializing a message object).
+each topic's message is a template of the package's one JointState codec
+(:class:`fts_control.ros.wire.JointStateWire`, the bytes the live nodes publish) and only the
+stamp and the float64 slots are re-packed (about 1 us instead of about 10 us for building and
+serializing a message object).
 
 :func:`record_offline` runs the offline experiment's loop (the same order of
 operations and the same classes as :func:`fts_control.tools.experiment.run`, which does
@@ -27,40 +28,14 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from ..core.metrics import ErrorAccumulator, IterationMetrics
+from ..ros.topics import DIAGNOSTIC_ARRAY, NAMES, TYPES, lengths, topic_name
+from ..ros.wire import ENCAPSULATION, JointStateWire, encode
 
-JOINT_STATE = "sensor_msgs/msg/JointState"
-DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
-CLOCK = "rosgraph_msgs/msg/Clock"
-
-#: Joint names of each JointState topic, in the order of the contract.
-NAMES: dict[str, tuple[str, ...]] = {
-    "encoder": ("fts_z", "fts_z_true"),
-    "spindle": ("spindle",),
-    "command": ("fts_piezo",),
-    "controller_state": ("eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"),
-    "iteration_boundary": ("iteration", "revolution"),
-    "metrics": ("iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e_rms_pct",
-                "e_max_true_nm", "e_rms_true_nm"),
-}
-#: Every topic of the contract and its type (relative names live in the cell's namespace).
-TYPES: dict[str, str] = {**{name: JOINT_STATE for name in NAMES}, "/diagnostics": DIAGNOSTIC_ARRAY,
-                         "/clock": CLOCK}
 #: Bag custom_data key for the reference peak (m) that the % metrics divide by.
 PEAK_KEY = "fts_control.reference_peak"
 #: Bag custom_data key for the sample time (s).
 SAMPLE_TIME_KEY = "fts_control.sample_time"
 BAG_VERSION = 8          # rosbag2 metadata version written by ROS 2 Jazzy
-
-_SEC = 0x1234_5678       # template sentinels, found again in the serialized bytes
-_NSEC = 0x0ABC_DEF1
-
-
-def topic_name(namespace: str, topic: str) -> str:
-    """Absolute topic name: relative contract names go under ``namespace``; /clock, /diagnostics stay."""
-    if topic.startswith("/"):
-        return topic
-    ns = namespace.strip("/")
-    return f"/{ns}/{topic}" if ns else f"/{topic}"
 
 
 def _header(typestore: Any, sec: int, nsec: int) -> Any:
@@ -68,82 +43,16 @@ def _header(typestore: Any, sec: int, nsec: int) -> Any:
     return t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="")
 
 
-def _sentinel(i: int) -> float:
-    return float.fromhex(f"0x1.{i + 1:03x}9e3779b97p+77")
+def _clock(t_ns: int) -> bytes:
+    """rosgraph_msgs/Clock in CDR: the encapsulation header, then sec (int32) and nanosec (uint32)."""
+    return ENCAPSULATION + _STAMP.pack(t_ns // 1_000_000_000, t_ns % 1_000_000_000)
 
 
-class _Template:
-    """A message serialized once by the typestore; ``pack`` re-fills its stamp and numeric slots."""
-
-    def __init__(self, typestore: Any, typename: str, msg: Any, slots: list[tuple[str, float | int]]) -> None:
-        raw = bytes(typestore.serialize_cdr(msg, typename, little_endian=True))
-        found = []
-        for code, value in slots:
-            pat = struct.pack("<" + code, value)
-            at = raw.find(pat)
-            if at < 0 or raw.find(pat, at + 1) >= 0:
-                raise RuntimeError(f"cannot locate slot {code}={value!r} in the {typename} template")
-            found.append((at, code))
-        if [c for _, c in sorted(found)] != [c for c, _ in slots]:
-            raise RuntimeError(f"slots of the {typename} template are not in serialization order")
-        fmt, pos = "<", 0
-        args: list[bytes | None] = []      # constant byte runs in place, None where a value goes
-        for at, code in sorted(found):
-            if at < pos:
-                raise RuntimeError(f"overlapping slots in the {typename} template")
-            if at > pos:
-                fmt += f"{at - pos}s"
-                args.append(raw[pos:at])
-            fmt += code
-            args.append(None)
-            pos = at + struct.calcsize("<" + code)
-        if pos < len(raw):
-            fmt += f"{len(raw) - pos}s"
-            args.append(raw[pos:])
-        self._struct = struct.Struct(fmt)
-        assert self._struct.size == len(raw)
-        self._args = args
-        self._var = tuple(i for i, a in enumerate(args) if a is None)
-        self.size = len(raw)
-
-    def pack(self, *values: float | int) -> bytes:
-        """The message with ``values`` in the slots (in the order given at construction)."""
-        args = self._args.copy()
-        for i, v in zip(self._var, values):
-            args[i] = v
-        return self._struct.pack(*args)
-
-    def unpack(self, raw: bytes | memoryview) -> tuple | None:
-        """The slot values of a message of this exact layout, or None if ``raw`` has another layout."""
-        if len(raw) != self.size:
-            return None
-        vals = self._struct.unpack(raw)
-        for a, v in zip(self._args, vals):
-            if a is not None and a != v:
-                return None
-        return tuple(vals[i] for i in self._var)
-
-
-def _joint_state_template(typestore: Any, names: tuple[str, ...], fields: Iterable[str]) -> _Template:
-    """Template of a JointState with ``names`` and one float64 per name in each of ``fields``."""
-    import numpy as np
-    t = typestore.types
-    n = len(names)
-    arrays, slots, i = {}, [("i", _SEC), ("I", _NSEC)], 0
-    for field in ("position", "velocity", "effort"):
-        if field in fields:
-            vals = [_sentinel(i + j) for j in range(n)]
-            i += n
-            slots += [("d", v) for v in vals]
-            arrays[field] = np.array(vals, dtype=np.float64)
-        else:
-            arrays[field] = np.zeros(0, dtype=np.float64)
-    msg = t[JOINT_STATE](header=_header(typestore, _SEC, _NSEC), name=list(names), **arrays)
-    return _Template(typestore, JOINT_STATE, msg, slots)
+_STAMP = struct.Struct("<iI")
 
 
 class BagRecorder:
-    """Write the cell's topics (docs/interfaces.md) into a new rosbag2 folder ``path``.
+    """Write the cell's topics (the topic table, :mod:`fts_control.ros.topics`) into a new rosbag2 folder ``path``.
 
     ``sample()`` once per 10 kHz sample: encoder and command every sample, spindle every
     ``spindle_divider``, controller_state every ``state_divider``, /clock every
@@ -181,15 +90,11 @@ class BagRecorder:
         for topic, typ in TYPES.items():
             if topic not in omit:
                 self.conn[topic] = self.writer.add_connection(topic_name(namespace, topic), typ, typestore=ts)
-        fields = {"encoder": ("position",), "spindle": ("position", "velocity"), "command": ("position", "effort"),
-                  "controller_state": ("position",)}
-        self._tpl = {topic: _joint_state_template(ts, NAMES[topic], f) for topic, f in fields.items()}
-        t = ts.types
-        clock = t[CLOCK](clock=t["builtin_interfaces/msg/Time"](sec=_SEC, nanosec=_NSEC))
-        self._tpl["/clock"] = _Template(ts, CLOCK, clock, [("i", _SEC), ("I", _NSEC)])
+        hot = ("encoder", "command", "spindle", "controller_state")
+        self._tpl = {topic: JointStateWire(NAMES[topic], *lengths(topic)) for topic in hot}
         self._write = self.writer.write
-        self._c = [self.conn.get(x) for x in ("encoder", "command", "spindle", "controller_state", "/clock")]
-        self._p = [self._tpl[x].pack for x in ("encoder", "command", "spindle", "controller_state", "/clock")]
+        self._c = [self.conn.get(x) for x in hot + ("/clock",)]
+        self._p = [self._tpl[x].pack for x in hot] + [lambda t_ns, _values: _clock(t_ns)]
         self.samples = 0
         self.iteration = 0
         self.closed = False
@@ -198,20 +103,19 @@ class BagRecorder:
     def sample(self, k: int, t_ns: int, y_meas: float, y_true: float, theta: float, omega: float, y_d: float,
                u: float, eta_hat: float, sigma: float, u_ilc: float, x1_hat: float, x2_hat: float) -> None:
         """Record sample k at sim time t_ns (SI values)."""
-        sec, nsec = divmod(t_ns, 1_000_000_000)
         write = self._write
         c_enc, c_cmd, c_sp, c_st, c_clk = self._c
         p_enc, p_cmd, p_sp, p_st, p_clk = self._p
         if c_enc is not None:
-            write(c_enc, t_ns, p_enc(sec, nsec, y_meas, y_true))
+            write(c_enc, t_ns, p_enc(t_ns, (y_meas, y_true)))
         if c_sp is not None and k % self.spindle_divider == 0:
-            write(c_sp, t_ns, p_sp(sec, nsec, theta, omega))
+            write(c_sp, t_ns, p_sp(t_ns, (theta, omega)))
         if c_cmd is not None:
-            write(c_cmd, t_ns, p_cmd(sec, nsec, y_d, u))
+            write(c_cmd, t_ns, p_cmd(t_ns, (y_d, u)))
         if c_st is not None and k % self.state_divider == 0:
-            write(c_st, t_ns, p_st(sec, nsec, eta_hat, sigma, u_ilc, x1_hat, x2_hat))
+            write(c_st, t_ns, p_st(t_ns, (eta_hat, sigma, u_ilc, x1_hat, x2_hat)))
         if c_clk is not None and k % self.clock_divider == 0:
-            write(c_clk, t_ns, p_clk(sec, nsec))
+            write(c_clk, t_ns, p_clk(t_ns, ()))
         if k % self.diagnostics_divider == 0:
             self.diagnostics(t_ns, "running", [("sample", str(k)), ("iteration", str(self.iteration + 1))])
         self.samples += 1
@@ -221,16 +125,11 @@ class BagRecorder:
         conn = self.conn.get(topic)
         if conn is None:
             return
-        import numpy as np
-        t = self.typestore.types
-        sec, nsec = divmod(t_ns, 1_000_000_000)
-        msg = t[JOINT_STATE](header=_header(self.typestore, sec, nsec), name=list(NAMES[topic]),
-                             position=np.array(values, dtype=np.float64), velocity=np.zeros(0), effort=np.zeros(0))
-        self.writer.write(conn, t_ns, self.typestore.serialize_cdr(msg, JOINT_STATE, little_endian=True))
+        self.writer.write(conn, t_ns, encode(t_ns, NAMES[topic], values))
 
-    def boundary(self, iteration: int, revolution: int, t_ns: int) -> None:
-        """Iteration ``iteration`` (1-based) ended; revolution ``revolution`` starts at t_ns."""
-        self._joint_state("iteration_boundary", t_ns, [float(iteration), float(revolution)])
+    def boundary(self, iteration: int, revolution: int, t_ns: int, learn: bool = True) -> None:
+        """Iteration ``iteration`` (1-based) ended; revolution ``revolution`` starts at t_ns (as the supervisor says)."""
+        self._joint_state("iteration_boundary", t_ns, [float(iteration), float(revolution), 1.0 if learn else 0.0])
         self.iteration = iteration
         self.diagnostics(t_ns, f"iteration {iteration} ended", [("iteration", str(iteration)),
                                                                  ("revolution", str(revolution))])

@@ -2,7 +2,7 @@
 
     python -m fts_control.tools.report BAG_DIR [--out DIR] [--namespace NS] [--json] [--window S] [--peak M] [--no-figures]
 
-Reads a sqlite3 or mcap rosbag2 folder (docs/interfaces.md topics) with rosbags and the
+Reads a sqlite3 or mcap rosbag2 folder (the topics of :mod:`fts_control.ros.topics`) with rosbags and the
 ROS 2 Jazzy typestore; no ROS install needed.  The samples are the encoder messages
 joined by stamp with the command messages (y_d, u).  Iterations are split at the
 ``iteration_boundary`` stamps when recorded, else at the spindle's theta wraps
@@ -33,7 +33,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..core.metrics import ErrorAccumulator, IterationMetrics, header, row
-from .recording import JOINT_STATE, NAMES, PEAK_KEY, SAMPLE_TIME_KEY, TYPES, _joint_state_template, topic_name
+from ..ros.topics import JOINT_STATE, NAMES, TOPICS, TYPES, topic_name
+from ..ros.wire import JointStateWire
+from .recording import PEAK_KEY, SAMPLE_TIME_KEY
 
 TWO_PI = 2.0 * math.pi
 DEFAULT_TS = 1e-4                           # contract: t_k = k * 1e-4 s
@@ -221,7 +223,10 @@ def load_bag(path: str | Path, namespace: str | None = None) -> BagData:
         if both:
             what = " and ".join(missing.get(k, f"topic {topic_name(ns, k)} is unusable") for k in split_keys)
             problems.append(f"{what}: {CONSEQUENCE['spindle+iteration_boundary']}")
+        unused = {topic_name(ns, t.name) for t in TOPICS if t.name not in TYPES}   # in the contract, not read
         for name, conns in sorted(by_topic.items()):
+            if name in unused:
+                continue
             notes.append(f"topic {name} ({', '.join(c.msgtype for c in conns)}) is not in the contract: ignored")
         if not wanted:
             raise BagError(f"{path}: no usable topic of the cell's contract in namespace "
@@ -246,11 +251,8 @@ def _fast_reader(typestore: Any, key: str, msg: Any) -> tuple[Any, list[int | No
     if msg.header.frame_id or any(v not in (0, n) for v in lens.values()):
         return None
     fields = [f for f in ("position", "velocity", "effort") if lens[f] == n and n]
-    try:
-        tpl = _joint_state_template(typestore, names, fields)
-    except RuntimeError:
-        return None
-    slots = [2 + fields.index(fld) * n + names.index(joint) if fld in fields and joint in names else None
+    tpl = JointStateWire(names, *(lens[f] for f in ("position", "velocity", "effort")))
+    slots = [fields.index(fld) * n + names.index(joint) if fld in fields and joint in names else None
              for _, fld, joint in COLUMNS[key]]
     return tpl, slots
 
@@ -285,9 +287,10 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
         key = wanted[conn.id]
         f = fast.get(conn.id)
         if f is not None:
-            vals = f[0].unpack(raw)
-            if vals is not None:
-                stamps[key].append(vals[0] * 1_000_000_000 + vals[1])
+            got = f[0].unpack(raw)
+            if got is not None:
+                stamps[key].append(got[0])
+                vals = got[1]
                 values[key].append([nan if j is None else vals[j] for j in f[1]])
                 continue
         try:

@@ -54,8 +54,8 @@ def test_controller_answers_every_sample_once_in_order(env):
                 pub_e.publish(enc_msg(k, 1e-8 * math.sin(k / 50)))
             assert probe.spin_until(lambda: len(got) >= start_k + 100, 10.0), len(got)
         probe.spin_until(lambda: False, 0.3)          # anything extra would show up now
-        stamps = [stamps.stamp_ns(m.header.stamp) // TS_NS for m in got]
-        assert stamps == list(range(n))               # every sample, once, in order
+        ks = [stamps.stamp_ns(m.header.stamp) // TS_NS for m in got]
+        assert ks == list(range(n))               # every sample, once, in order
         assert all(math.isfinite(m.effort[0]) and -10 <= m.effort[0] <= 10 for m in got)
         assert got[25].position[0] == pytest.approx(20e-6 * math.sin(20 * W * 25e-4), abs=1e-12)
 

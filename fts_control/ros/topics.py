@@ -1,0 +1,101 @@
+"""The cell's topic contract, declared once: nodes, the live recorder, the offline recorder and the
+report all read this table, and the README's topic table is generated from it
+(``python -m fts_control.ros.topics`` prints it; ``test/unit/test_topics.py`` checks the README).
+
+Names are relative (they live in the cell's namespace, e.g. ``/fts_x/encoder``) except ``/clock``
+and ``/diagnostics``.  Every ``header.stamp`` is the sample time t_k = k * sample_time (sim time;
+``/clock`` carries it too).  SI units in every field.  Imports no rclpy: the QoS is named here
+(a profile of :mod:`fts_control.ros.qos`), not built.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+STRING = "std_msgs/msg/String"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+CLOCK = "rosgraph_msgs/msg/Clock"
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the contract."""
+
+    name: str                     # relative, or absolute for the machine-wide ones
+    type: str
+    qos: str                      # name of the profile in fts_control.ros.qos
+    publisher: str
+    rate: str
+    content: str
+    names: tuple[str, ...] = ()   # JointState joint names, in order
+    fields: tuple[str, ...] = ()  # JointState arrays that carry one value per name
+    recorded: bool = True         # written by the recorders (live and offline)
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("encoder", JOINT_STATE, "QOS_SAMPLES", "simulator (the drive)", "10 kHz",
+          "position=[y_meas (m, encoder: 1.2 nm quantised + noise), y_true (m, simulator ground truth)]",
+          ("fts_z", "fts_z_true"), ("position",)),
+    Topic("spindle", JOINT_STATE, "QOS_PHASE", "simulator (the drive)",
+          "200 Hz (every `spindle_divider` = 50 samples)",
+          "position=[theta (rad, [0, 2pi))], velocity=[omega (rad/s)]; receivers extrapolate theta + omega dt",
+          ("spindle",), ("position", "velocity")),
+    Topic("command", JOINT_STATE, "QOS_SAMPLES", "controller", "10 kHz",
+          "position=[y_d (m): z(theta) at the sample time], effort=[u (V): DAC command]; "
+          "stamp = the encoder sample it answers", ("fts_piezo",), ("position", "effort")),
+    Topic("controller_state", JOINT_STATE, "QOS_STATE", "controller", "1 kHz",
+          "position=[eta_hat m/s^2, sigma m/s, u_ilc m/s^2, x1_hat m, x2_hat m/s]",
+          ("eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"), ("position",)),
+    Topic("iteration_boundary", JOINT_STATE, "QOS_LATCHED", "supervisor", "once per revolution",
+          "position=[n (iteration that just ended, 1-based), R (revolution that starts), "
+          "learn (1: arms the controller's learning at its next spindle index, 0: learning frozen)]",
+          ("iteration", "revolution", "learn"), ("position",)),
+    Topic("metrics", JOINT_STATE, "QOS_METRICS", "supervisor", "once per iteration",
+          "position=[iteration, samples, e_max nm, e_rms nm, e_max %, e_rms % (of the reference peak), "
+          "true e_max nm, true e_rms nm]",
+          ("iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e_rms_pct", "e_max_true_nm",
+           "e_rms_true_nm"), ("position",)),
+    Topic("tool_path", STRING, "QOS_LATCHED", "the CNC / an operator", "on request",
+          "YAML: the next tool path (`kind`, its parameters, `from_revolution`)", recorded=False),
+    Topic("active_tool_path", STRING, "QOS_LATCHED", "supervisor", "on a switch",
+          "YAML: the tool path in use and the revolution it started", recorded=False),
+    Topic("/diagnostics", DIAGNOSTIC_ARRAY, "QOS_DIAG", "every node", "1 Hz + on events",
+          "one status per node (level, message, key values)"),
+    Topic("/clock", CLOCK, "QOS_CLOCK", "simulator", "1 kHz (every `clock_divider` samples)", "sim time"),
+)
+
+BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+#: joint names of every JointState topic
+NAMES: dict[str, tuple[str, ...]] = {t.name: t.names for t in TOPICS if t.type == JOINT_STATE}
+#: type of every recorded topic
+TYPES: dict[str, str] = {t.name: t.type for t in TOPICS if t.recorded}
+
+
+def lengths(topic: str) -> tuple[int, int, int]:
+    """(position, velocity, effort) lengths of a JointState topic: for :class:`fts_control.ros.wire.JointStateWire`."""
+    t = BY_NAME[topic]
+    n = len(t.names)
+    return tuple(n if f in t.fields else 0 for f in ("position", "velocity", "effort"))
+
+
+def topic_name(namespace: str, topic: str) -> str:
+    """Absolute topic name: relative contract names go under ``namespace``; /clock, /diagnostics stay."""
+    if topic.startswith("/"):
+        return topic
+    ns = namespace.strip("/")
+    return f"/{ns}/{topic}" if ns else f"/{topic}"
+
+
+def markdown() -> str:
+    """The README's topic table."""
+    rows = ["| topic | type | publisher | QoS (`fts_control.ros.qos`) | content | rate |",
+            "|---|---|---|---|---|---|"]
+    for t in TOPICS:
+        names = f"name={list(t.names)}, " if t.names else ""
+        rows.append(f"| `{t.name}` | {t.type} | {t.publisher} | `{t.qos}` | {names}{t.content} | {t.rate} |")
+    return "\n".join(rows) + "\n"
+
+
+if __name__ == "__main__":
+    sys.stdout.write(markdown())
