@@ -65,7 +65,9 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
         ex = SingleThreadedExecutor()
         for n in (sim, ctl, sup):
             ex.add_node(n)
-        loop = (loop_class or inline_loop.InlineLoop)(ex)
+        loop = (loop_class or inline_loop.InlineLoop)(ex, log=ctl.get_logger().error)
+        for n in (sim, ctl, sup):
+            n.callback_errors = loop.errors      # one loop, one count, on every node's /diagnostics
         for n in (ctl, sup, sim):             # one loop, one thread: the nodes' own hot subscriptions
             for sub, handler in n.hot():
                 loop.add(sub, handler)

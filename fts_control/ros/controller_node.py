@@ -48,7 +48,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from ..core import params as P
 from ..core import persistence, reference
-from . import parameters, process, qos, spindle_input, stamps
+from . import guards, parameters, process, qos, spindle_input, stamps
 from ..core.controller import Controller
 from ..core.safety import SafeController
 from .wire import JointStateWire, decode
@@ -59,6 +59,8 @@ ROLES = ["controller"]
 class ControllerNode(LifecycleNode):
     def __init__(self, name: str = "controller", namespace: str = "", **kw: Any) -> None:
         super().__init__(name, namespace=namespace, **kw)
+        guards.refuse_invalid_transitions(self)      # an invalid transition is refused, never raised
+        self.callback_errors = guards.CallbackErrors()   # the loop's own, once it runs
         self.start_errors: list[str] = []
         self.p = parameters.declare_parameters(self, ROLES, errors=self.start_errors)
         self.declare_parameter("autostart", True)
@@ -332,12 +334,17 @@ class ControllerNode(LifecycleNode):
                   "limited": s["limited"], "faults": s["faults"], "state": s["state"],
                   "fault_reason": s["fault_reason"] or "", "persistence": self.persistence_note}
         values.update({f"rejected.{k}": v for k, v in s["rejected_by"].items() if v})
+        if self.callback_errors.total:
+            values["callback_errors"] = self.callback_errors.summary()
+            values["last_callback_error"] = self.callback_errors.last
         if self.saver is not None:
             values["saves"] = self.saver.stats.saved
             if self.saver.last_error is not None:
                 values["save_error"] = str(self.saver.last_error)
         if self.safe.faulted:
             level, msg = DiagnosticStatus.ERROR, f"FAULT (latched): {s['fault_reason']}"
+        elif self.callback_errors.total:
+            level, msg = DiagnosticStatus.WARN, f"{self.callback_errors.total} messages or calls refused by an error"
         elif s["rejected"] or self.no_phase or (self.saver is not None and self.saver.last_error is not None):
             level, msg = DiagnosticStatus.WARN, f"{s['rejected']} bad inputs rejected"
         else:

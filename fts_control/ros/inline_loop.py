@@ -26,8 +26,10 @@ import time
 from typing import Any, Callable, Iterable
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from .guards import CallbackErrors
 
 
 class InlineLoop:
@@ -37,9 +39,14 @@ class InlineLoop:
     waits, takes every ready message in subscription order, and every ``service_period``
     seconds spins the executor once with zero timeout (parameters, services, slow timers).
     ``deadline`` hooks (free-running simulator) get called when their time has come.
+
+    An exception out of a handler or out of the executor's callbacks does not end the loop:
+    it is counted in ``errors`` (:class:`~fts_control.ros.guards.CallbackErrors`) and logged,
+    and the loop goes on (a peer's message must not kill the node).  Only a shutdown ends it.
     """
 
-    def __init__(self, executor: SingleThreadedExecutor, context=None, service_period: float = 0.02) -> None:
+    def __init__(self, executor: SingleThreadedExecutor, context=None, service_period: float = 0.02,
+                 log: Callable[[str], None] | None = None) -> None:
         self.executor = executor
         self.context = context or rclpy.get_default_context()
         self.service_period = service_period
@@ -49,6 +56,7 @@ class InlineLoop:
         #: a reader off the critical path (the supervisor) wakes at most this often, taking a batch
         #: each time: fewer wake-ups on a machine with fewer cores than processes
         self.min_period = 0.0
+        self.errors = CallbackErrors(log)
 
     def add(self, sub, handler: Callable[[Any], None]) -> None:
         self._subs.append((sub, handler))
@@ -73,7 +81,10 @@ class InlineLoop:
                 got = handle.take_message(mtype, raw)
                 if got is None:
                     break
-                handler(got[0])
+                try:
+                    handler(got[0])
+                except Exception as exc:
+                    self._caught(sub.topic_name, exc)
                 n += 1
         return n
 
@@ -105,7 +116,17 @@ class InlineLoop:
             now = time.monotonic()
             if now - last_service >= self.service_period:
                 last_service = now
-                executor.spin_once(timeout_sec=0.0)
+                try:
+                    executor.spin_once(timeout_sec=0.0)
+                except ExternalShutdownException:
+                    raise
+                except Exception as exc:
+                    self._caught("executor", exc)
+
+    def _caught(self, source: str, exc: Exception) -> None:
+        if not self.context.ok():
+            raise exc                   # shutting down: the loop ends anyway
+        self.errors.record(source, exc)
 
 
 def wait_for_subscribers(pub_checks: Iterable[tuple[Any, int]], executor, timeout: float = 30.0,

@@ -59,7 +59,8 @@ def _startup_fault(label: str, exc: Exception) -> int:
 def _spin(node: Any, prepare, done, finish) -> int:
     ex = SingleThreadedExecutor()
     ex.add_node(node)
-    loop = InlineLoop(ex)
+    loop = InlineLoop(ex, log=node.get_logger().error)
+    node.callback_errors = loop.errors          # shown on the node's /diagnostics
     for sub, handler in node.hot():
         loop.add(sub, handler)
     loop.tick = getattr(node, "tick", None)
