@@ -65,6 +65,17 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/clock", CLOCK, "QOS_CLOCK", "simulator", "1 kHz (every `clock_divider` samples)", "sim time"),
 )
 
+#: each profile of :mod:`fts_control.ros.qos` in words (``test/unit/test_topics.py`` checks they agree)
+QOS_TEXT: dict[str, str] = {
+    "QOS_SAMPLES": "reliable, volatile, keep last 10000",
+    "QOS_PHASE": "reliable, volatile, keep last 1000",
+    "QOS_STATE": "reliable, volatile, keep last 50",
+    "QOS_LATCHED": "reliable, transient local, keep last 1",
+    "QOS_METRICS": "reliable, transient local, keep last 100",
+    "QOS_CLOCK": "reliable, volatile, keep last 1",
+    "QOS_DIAG": "reliable, volatile, keep last 10",
+}
+
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 #: joint names of every JointState topic
 NAMES: dict[str, tuple[str, ...]] = {t.name: t.names for t in TOPICS if t.type == JOINT_STATE}
@@ -89,11 +100,12 @@ def topic_name(namespace: str, topic: str) -> str:
 
 def markdown() -> str:
     """The README's topic table."""
-    rows = ["| topic | type | publisher | QoS (`fts_control.ros.qos`) | content | rate |",
+    rows = ["| topic | type | publisher | content | rate | QoS |",
             "|---|---|---|---|---|---|"]
     for t in TOPICS:
         names = f"name={list(t.names)}, " if t.names else ""
-        rows.append(f"| `{t.name}` | {t.type} | {t.publisher} | `{t.qos}` | {names}{t.content} | {t.rate} |")
+        rows.append(f"| `{t.name}` | {t.type} | {t.publisher} | {names}{t.content} | {t.rate} | "
+                    f"{QOS_TEXT[t.qos]} (`{t.qos}`) |")
     return "\n".join(rows) + "\n"
 
 
