@@ -38,6 +38,18 @@ def _qos(q):
                else QosDurability.VOLATILE, zero, zero, QosLiveliness.AUTOMATIC, zero, False)
 
 
+#: the recorder's own queue per topic: deeper than any publisher's (a /clock of depth 1, a state of 50
+#: lost messages whenever the recorder was a moment late); 2 s of samples at 10 kHz
+RECORDER_DEPTH = 20000
+
+
+def _deep(profile):
+    """The publisher's reliability and durability, with the recorder's deep queue."""
+    from rclpy.qos import QoSProfile
+    return QoSProfile(history=profile.history, depth=max(profile.depth, RECORDER_DEPTH),
+                      reliability=profile.reliability, durability=profile.durability)
+
+
 def record(out: str | Path, namespace: str = "", storage: str = "sqlite3", iterations: int = 0,
            timeout: float = 0.0, ready_file: str | None = None) -> int:
     import rclpy
@@ -74,7 +86,7 @@ def record(out: str | Path, namespace: str = "", storage: str = "sqlite3", itera
                     m = deserialize_message(bytes(raw), cls)
                     state["iteration"] = max(state["iteration"], int(m.position[0]))
 
-            sub = node.create_subscription(_msg_class(typename), full, handler, profile, raw=True)
+            sub = node.create_subscription(_msg_class(typename), full, handler, _deep(profile), raw=True)
             loop.add(sub, handler)
         if ready_file:
             Path(ready_file).write_text("ready\n")

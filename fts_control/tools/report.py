@@ -736,6 +736,12 @@ def summary(rep: Report, figures: Sequence[Path] = ()) -> dict[str, Any]:
             "problems": rep.problems, "notes": rep.notes, "exit_code": rep.exit_code}
 
 
+def _have_matplotlib() -> bool:
+    """Figures are optional: without matplotlib the report still writes its table."""
+    import importlib.util
+    return importlib.util.find_spec("matplotlib") is not None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fts_control.tools.report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -761,7 +767,10 @@ def main(argv: list[str] | None = None) -> int:
     for msg in rep.notes:
         print(f"note: {msg}", file=sys.stderr)
     paths: list[Path] = []
-    if not a.no_figures:
+    if not a.no_figures and not _have_matplotlib():
+        print("note: figures skipped: matplotlib is not installed (pip install matplotlib, or "
+              "apt install python3-matplotlib); the table is complete", file=sys.stderr)
+    elif not a.no_figures:
         figs, skipped = build_figures(rep, a.window)
         bag = Path(a.bag.rstrip("/"))
         out = Path(a.out) if a.out else bag.with_name(bag.stem + "_report")

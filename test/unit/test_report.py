@@ -357,3 +357,18 @@ def test_bag_without_contract_topics(tmp_path):
     rec.close()
     rc, _, _, err = _main([str(bag)])
     assert rc == 2 and "no topic of the cell's contract" in err and "/clock" in err
+
+
+def test_report_without_matplotlib_writes_the_table_and_says_so(recorded, tmp_path):
+    """No matplotlib on the machine: the table and the JSON are complete, the figures are named as skipped."""
+    bag, _ = recorded
+    code = ("import sys; sys.modules['matplotlib'] = None\n"       # as if not installed
+            "from fts_control.tools.report import main\n"
+            f"sys.exit(main([{str(bag)!r}, '--out', {str(tmp_path / 'fig')!r}]))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "figures skipped: matplotlib is not installed" in r.stderr
+    assert "Traceback" not in r.stderr
+    summ = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summ["complete"] == list(range(1, ITERATIONS + 1)) and summ["figures"] == []
+    assert not (tmp_path / "fig").exists()
