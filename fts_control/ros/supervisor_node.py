@@ -32,6 +32,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
+from ..core import params as P
 from ..core import reference
 from . import parameters, process, qos, spindle_input, stamps
 from ..core.metrics import ErrorAccumulator, IterationMetrics, header, row
@@ -46,7 +47,7 @@ class SupervisorNode(Node):
     def __init__(self, name: str = "supervisor", namespace: str = "", print_table: bool = True,
                  controller_name: str = "controller", simulator_name: str = "simulator", **kw: Any) -> None:
         super().__init__(name, namespace=namespace, **kw)
-        self.p = parameters.declare_parameters(self, ["supervisor"])
+        self.p = parameters.declare_parameters(self, P.roles("supervisor"))
         self.path = reference.build(self.p)
         self.print_table = print_table
         # off the lockstep path: as its own process it takes the encoder in batches (fewer wake-ups)
@@ -186,9 +187,10 @@ class SupervisorNode(Node):
         self.pub_metrics.publish(mm)
         line = row(m) + (f" {mt.e_max_nm:>10.2f} {mt.e_rms_nm:>10.2f}" if mt else "")
         if self.print_table:
-            print(line, flush=True)
-        self.get_logger().info(f"iteration {n}: e_max {m.e_max_nm:.2f} nm, e_rms {m.e_rms_nm:.2f} nm "
-                               f"({m.e_rms_pct:.3f} % of peak), {m.samples} samples")
+            print(line, flush=True)     # the table is the console's one line per iteration
+        else:
+            self.get_logger().info(f"iteration {n}: e_max {m.e_max_nm:.2f} nm, e_rms {m.e_rms_nm:.2f} nm "
+                                   f"({m.e_rms_pct:.3f} % of peak), {m.samples} samples")
         self.publish_diagnostics()
         if (last or converged) and self.p["on_done"] == "stop":
             self.finished = True
