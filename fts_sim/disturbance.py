@@ -16,36 +16,37 @@ model uncertainty Q(t) is the plant's own parameters differing from the model.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
 
 import numpy as np
+
+from fts_control.core.config import DisturbanceConfig
 
 TWO_PI = 2.0 * math.pi
 
 
 class Disturbance:
-    def __init__(self, p: Mapping[str, Any], rng: np.random.Generator) -> None:
-        self.constant = float(p["load.force"])
+    def __init__(self, cfg: DisturbanceConfig, rng: np.random.Generator) -> None:
+        self.constant = float(cfg.load_force)
         # (order, amplitude, phase) of every synchronous term, as a function of theta.
         sync: list[tuple[float, float, float]] = []
-        if p["cutting.enabled"]:
-            self.constant += float(p["cutting.mean"])
-            for i, amp in enumerate(p["cutting.spindle_amplitudes"]):
+        if cfg.cutting_enabled:
+            self.constant += float(cfg.cutting_mean)
+            for i, amp in enumerate(cfg.cutting_spindle_amplitudes):
                 if amp:
                     sync.append((float(i + 1), float(amp), 0.7 * (i + 1)))
-            if p["cutting.toolpath_amplitude"] and p["reference.cycles_per_rev"]:
-                sync.append((float(p["reference.cycles_per_rev"]), float(p["cutting.toolpath_amplitude"]), 0.4))
-        if p["multi_freq.enabled"]:
-            for i, (order, amp) in enumerate(zip(p["multi_freq.orders"], p["multi_freq.amplitudes"])):
+            if cfg.cutting_toolpath_amplitude and cfg.toolpath_cycles:
+                sync.append((float(cfg.toolpath_cycles), float(cfg.cutting_toolpath_amplitude), 0.4))
+        if cfg.multi_freq_enabled:
+            for i, (order, amp) in enumerate(zip(cfg.multi_freq_orders, cfg.multi_freq_amplitudes, strict=True)):
                 if amp:
                     sync.append((float(order), float(amp), 1.3 * i))
         self.sync = tuple(sync)
-        self.async_on = bool(p["async.enabled"])
-        self.async_w = TWO_PI * float(p["async.freq_hz"])
-        self.async_amp = float(p["async.amplitude"])
-        self.noise = float(p["async.noise"]) if self.async_on else 0.0
+        self.async_on = bool(cfg.async_enabled)
+        self.async_w = TWO_PI * float(cfg.async_freq_hz)
+        self.async_amp = float(cfg.async_amplitude)
+        self.noise = float(cfg.async_noise) if self.async_on else 0.0
         # first-order low-pass at 200 Hz of white noise, scaled to the requested rms
-        ts = float(p["sample_time"])
+        ts = float(cfg.sample_time)
         self._a = math.exp(-TWO_PI * 200.0 * ts)
         self._g = self.noise * math.sqrt(1.0 - self._a * self._a)
         self._state = 0.0

@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
-from fts_control.core.model import SecondOrderModel, zoh
+from fts_control.core.config import DisturbanceConfig, HfModeConfig, HysteresisConfig, PlantConfig, SpindleConfig
+from fts_control.core.model import zoh
+
 from .disturbance import Disturbance
 from .spindle import Spindle
 
@@ -46,6 +47,10 @@ class BoucWen:
         self.h = 0.0
         self.u_prev = 0.0
 
+    @classmethod
+    def from_config(cls, cfg: HysteresisConfig) -> BoucWen:
+        return cls(cfg.alpha, cfg.beta, cfg.gamma)
+
     def step(self, u: float) -> float:
         du = u - self.u_prev
         self.u_prev = u
@@ -62,37 +67,28 @@ class BoucWen:
         return u - h
 
 
-@dataclass
-class Sample:
-    """What the rig knows at sample k (time t_k)."""
-
-    k: int
-    t: float
-    y_meas: float      # encoder reading, m (quantised, noisy)
-    y_true: float      # true tool position, m (for metrics only)
-    theta: float       # spindle angle in [0, 2 pi), rad
-    omega: float       # spindle speed, rad/s
-    revolution: int    # completed revolutions
-
-
 class FtsPlant:
     """Plant + DAC + hysteresis + disturbances + encoder + spindle, one sample at a time.
 
-    Usage per sample: ``s = plant.sample()``; controller computes u from
-    ``s.y_meas, s.theta, s.omega``; ``plant.apply(u)`` advances to t_{k+1}.
-    The plant is never reset between iterations (continuous operation).
+    Usage per sample: the controller computes u from ``plant.measure()`` (the
+    encoder), ``plant.spindle.theta`` and ``plant.spindle.omega``; ``plant.apply(u)``
+    advances to t_{k+1} (:mod:`fts_control.core.closed_loop` is that loop).  The plant
+    is never reset between iterations (continuous operation).
     """
 
     def __init__(self, p: Mapping[str, Any]) -> None:
-        self.ts = float(p["sample_time"])
-        nominal = SecondOrderModel(p["plant.a1"], p["plant.a2"], p["plant.b"])
-        self.model = nominal.scaled(p["plant.mismatch_a1"], p["plant.mismatch_a2"], p["plant.mismatch_b"])
-        self.mass = float(p["plant.moving_mass"])
+        """The rig of the validated ``p``: plant.*, hf_mode.*, hysteresis.*, dac.*, sensor.*, spindle.*, forces."""
+        cfg = PlantConfig.from_params(p)
+        hf = HfModeConfig.from_params(p)
+        hyst = HysteresisConfig.from_params(p)
+        self.ts = float(cfg.sample_time)
+        self.model = cfg.true_model
+        self.mass = float(cfg.moving_mass)
         m = self.model
         # States: [y, y', z, z'] with z the tool tip behind the HF mode, or [y, y'].
-        if p["hf_mode.enabled"]:
-            wh = 2 * math.pi * p["hf_mode.freq_hz"]
-            zh = p["hf_mode.zeta"]
+        if hf.enabled:
+            wh = 2 * math.pi * hf.freq_hz
+            zh = hf.zeta
             a = np.array([[0, 1, 0, 0],
                           [-m.a1, -m.a2, 0, 0],
                           [0, 0, 0, 1],
@@ -110,21 +106,20 @@ class FtsPlant:
         self.n = a.shape[0]
         self.x = [0.0] * self.n
 
-        self.hyst = BoucWen(p["hysteresis.alpha"], p["hysteresis.beta"], p["hysteresis.gamma"]) \
-            if p["hysteresis.enabled"] else None
-        self.dac_range = float(p["dac.range"])
-        bits = int(p["dac.bits"])
+        self.hyst = BoucWen.from_config(hyst) if hyst.enabled else None
+        self.dac_range = float(cfg.dac_range)
+        bits = int(cfg.dac_bits)
         self.dac_step = 2.0 * self.dac_range / (2 ** bits) if bits > 0 else 0.0
-        self.quantum = float(p["sensor.quantum"])
-        self.noise_rms = float(p["sensor.noise_rms"])
-        self.delay = int(p["plant.delay_samples"])
+        self.quantum = float(cfg.sensor_quantum)
+        self.noise_rms = float(cfg.sensor_noise_rms)
+        self.delay = int(cfg.delay_samples)
         self._pending: deque[float] = deque([0.0] * self.delay)
 
-        self.rng = np.random.default_rng(int(p["seed"]))
+        self.rng = np.random.default_rng(int(cfg.seed))
         self._noise: list[float] = []
         self._noise_i = 0
-        self.spindle = Spindle(p["spindle.rpm"], p["spindle.ripple"], p["spindle.ripple_hz"])
-        self.disturbance = Disturbance(p, self.rng)
+        self.spindle = Spindle.from_config(SpindleConfig.from_params(p))
+        self.disturbance = Disturbance(DisturbanceConfig.from_params(p), self.rng)
         self.k = 0
         self.u_applied = 0.0   # voltage on the amplifier input during the last interval, V
 
@@ -154,11 +149,6 @@ class FtsPlant:
         if q > 0.0:
             y = round(y / q) * q
         return y
-
-    def sample(self) -> Sample:
-        sp = self.spindle
-        return Sample(self.k, self.k * self.ts, self.measure(), self.x[self.out_index],
-                      sp.theta, sp.omega, sp.revolution)
 
     # -- actuation ------------------------------------------------------------
     def dac(self, u: float) -> float:

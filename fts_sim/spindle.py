@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import math
 
+from fts_control.core.config import SpindleConfig
+
 TWO_PI = 2.0 * math.pi
 
 
 class Spindle:
     __slots__ = ("omega0", "ripple", "w_r", "t_base", "angle_base", "theta", "omega", "revolution", "_total")
 
-    def __init__(self, rpm: float, ripple: float = 0.0, ripple_hz: float = 0.0) -> None:
+    def __init__(self, rpm: float, ripple: float, ripple_hz: float) -> None:
+        """``rpm``; ``ripple``: relative amplitude of the speed ripple at ``ripple_hz`` (0: constant speed)."""
         if not (math.isfinite(rpm) and rpm >= 0.0):
             raise ValueError(f"spindle.rpm must be finite and >= 0, got {rpm!r}")
         self.omega0 = rpm * TWO_PI / 60.0
@@ -27,6 +30,10 @@ class Spindle:
         self.omega = self.omega0
         self.revolution = 0
         self.advance_to(0.0)
+
+    @classmethod
+    def from_config(cls, cfg: SpindleConfig) -> Spindle:
+        return cls(cfg.rpm, cfg.ripple, cfg.ripple_hz)
 
     def _angle(self, t: float) -> float:
         tau = t - self.t_base

@@ -26,26 +26,15 @@ import time
 from datetime import datetime, timezone
 
 from ..core import params as P
+from ..core.closed_loop import ClosedLoop, FeedForward
 from ..core.controller import Controller
 from ..tools.experiment import PAPER_TABLE, run, table
-from ..core.metrics import ErrorAccumulator
 
 
 def feedforward_only(scenario: str, iterations: int) -> float:
     """e_rms (m) of the inverse-model feed-forward alone at the last iteration: the no-feedback baseline."""
-    from fts_sim.plant import FtsPlant
-    from ..core.reference import build
     p = P.load(scenario)
-    plant, path = FtsPlant(p), build(p)
-    a1, a2, b = p["model.a1"], p["model.a2"], p["model.b"]
-    sp, acc = plant.spindle, ErrorAccumulator()
-    while sp.revolution < iterations:
-        th, w = sp.theta, sp.omega
-        z, dz, ddz = path.eval(th + w * p["preview_samples"] * p["sample_time"])
-        if sp.revolution == iterations - 1:
-            acc.add(plant.y_true - path.eval(th)[0], z)
-        plant.apply((a1 * z + a2 * dz * w + ddz * w * w) / b)
-    return acc.result(iterations).e_rms
+    return list(ClosedLoop(p, FeedForward(p)).run(iterations))[-1].true.e_rms
 
 
 def step_cost(law: str, n: int = 100_000, repeat: int = 5) -> tuple[float, float]:

@@ -14,45 +14,69 @@ paper's continuous-time equations:
   one-sample lag alone leaves |y_d'| T = 0.5 um at 20 um / 40 Hz, even on an ideal plant;
 * **the ILC input** (eq. 22): u = u_law + u_ILC(bin of theta) / b, with the error
   e = y - z(theta) recorded per angle bin and learned at the iteration boundary;
-* **output clamp** to [u_min, u_max]; while clamped, the law's integrators and
-  eta_hat stand still (anti-windup).
+* **the output stage** (:mod:`fts_control.core.output_stage`): clamp to
+  [u_min, u_max] and slew limit; its verdict decides, by the anti-windup strategy,
+  whether the law's integrators and eta_hat stand still in the next sample and
+  whether the sample's error is recorded for learning.
 
 The iteration boundary is the spindle's index (theta wrapping from 2 pi to 0):
 it is sample-exact here, in the offline experiment and behind the node alike.
 Whether a boundary learns is decided outside (``learning``; and when
 ``require_arming`` is set, one ``arm()`` per boundary: the supervisor's
-announcement).
+announcement).  :meth:`Controller.state` is the snapshot other layers publish and
+record.
 """
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple, Sequence
 
 from . import laws, reference
+from .config import ControllerConfig, IlcGains, ModelConfig, ObserverConfig, OutputLimits
 from .ilc import IlcMemory
-from .model import SecondOrderModel
 from .observer import DelayPredictor
+from .output_stage import NOT_LIMITED, OutputStage
 
 PI = math.pi
+NAN = math.nan
+
+
+class ControllerState(NamedTuple):
+    """A frozen snapshot of the controller after its last sample (for publishing and recording)."""
+
+    u: float                # V, the command sent (after the output stage)
+    u_request: float        # V, what law + learned signal asked of the output stage
+    limited: str            # "" or why the output stage limited: clamp | slew | nonfinite
+    yd: float               # m, reference z(theta) at the sample's angle
+    e: float                # m, tracking error y - yd (eq. 5) on the encoder
+    u_ilc: float            # m/s^2, learned signal played at this sample (eq. 22); 0 without ILC
+    eta_hat: float          # m/s^2, adaptive switching gain (eq. 10); NaN without ASMC
+    sigma: float            # m/s, sliding variable (eq. 6); NaN for PID
+    x1_hat: float           # m, filtered position estimate x_{k|k}
+    x2_hat: float           # m/s, filtered velocity estimate x_{k|k}
+    learning: bool          # learning and adaptation active
+    boundaries: int         # spindle index passes seen
+    learned: int            # boundaries that learned
+    ilc_iterations: int     # learning updates in the learned signal (0 without ILC)
 
 
 class Controller:
+    """The control law of ``p['law']`` on the validated parameters ``p`` (typed views are built once here)."""
+
     def __init__(self, p: Mapping[str, Any]) -> None:
-        self.params = dict(p)
-        self.law_name = p["law"]
-        self.ts = ts = float(p["sample_time"])
-        self.law = laws.build(self.law_name, p)
-        self.inv_b = 1.0 / p["model.b"]
+        cfg = ControllerConfig.from_params(p)
+        self.law_name = cfg.law
+        self.ts = ts = float(cfg.sample_time)
+        self.law = laws.build(cfg.law, p)
+        model = ModelConfig.from_params(p).model
+        self.inv_b = 1.0 / model.b
         self.path = reference.build(p)
         self.ilc: IlcMemory | None = None
-        if self.law_name == "ilc_asmc":
-            self.ilc = IlcMemory(p["samples_per_iteration"], ts, p["ilc.kp"], p["ilc.kd"], p["ilc.lambda0"],
-                                 p["ilc.q_cutoff_hz"], p["ilc.q_order"], p["ilc.lead_samples"], p["ilc.ki"])
-        self.observer = DelayPredictor(SecondOrderModel(p["model.a1"], p["model.a2"], p["model.b"]), ts,
-                                       p["delay_comp_samples"], accel_noise=p["observer.accel_noise"],
-                                       dist_noise=p["observer.dist_noise"])
-        self._preview_ts = p["preview_samples"] * ts
-        self.u_min, self.u_max = float(p["u_min"]), float(p["u_max"])
+        if cfg.law == "ilc_asmc":
+            self.ilc = IlcMemory(cfg.samples_per_iteration, ts, IlcGains.from_params(p))
+        self.observer = DelayPredictor(model, ts, ObserverConfig.from_params(p))
+        self.output = OutputStage(OutputLimits.from_params(p), ts)
+        self._preview_ts = cfg.preview_samples * ts
         self.learning = True        # ILC updates at boundaries, eta_hat adapts
         self.require_arming = False
         self._armed = 0
@@ -63,33 +87,45 @@ class Controller:
         self.path_switches = 0
         self.reset_state()
 
+    @property
+    def u_min(self) -> float:
+        return self.output.u_min
+
+    @property
+    def u_max(self) -> float:
+        return self.output.u_max
+
     def reset_state(self) -> None:
         """Forget the feedback state (not the learned signal, not eta_hat)."""
-        eta = getattr(self.law, "eta_hat", None)
-        self.law.reset()
-        if eta is not None and math.isfinite(eta):
-            self.law.eta_hat = eta
+        law = self.law
+        law.reset()
+        if isinstance(law, laws.Asmc) and not math.isfinite(law.eta_hat):
+            law.reset_adaptation()
         self.observer.reset()
-        self._theta_prev = math.nan
+        self._theta_prev = NAN
+        self._hold = False
         self.u = 0.0
+        self.u_request = 0.0
+        self.limited = NOT_LIMITED
         self.yd = 0.0
         self.e = 0.0
         self.u_ilc = 0.0
-        self._j = -1
 
-    def amend_output(self, u: float) -> None:
-        """An outer limiter (fts_control.core.safety) sent ``u`` instead of this sample's command."""
-        self.observer.amend(self.u, u)
-        self.u = u
-        self.law.hold = True
-        if self.ilc is not None and self._j >= 0:
-            self.ilc.unrecord(self._j)  # its error is the limiter's, not the law's
+    def restart(self) -> None:
+        """After a fault: the feedback state restarts and the partial iteration is not learned from.
+
+        u_ILC and eta_hat are kept; the output stage keeps the output the hardware holds.
+        """
+        self.reset_state()
+        if self.ilc is not None:
+            self.ilc.clear_trace()
 
     def reset_learning(self) -> None:
+        """Forget what was learned: u_ILC to zero, eta_hat to its initial value."""
         if self.ilc is not None:
             self.ilc.reset()
         if isinstance(self.law, laws.Asmc):
-            self.law.eta_hat = self.law.eta0
+            self.law.reset_adaptation()
 
     def set_learning(self, active: bool) -> None:
         self.learning = active
@@ -106,26 +142,58 @@ class Controller:
 
     @property
     def eta_hat(self) -> float:
-        return getattr(self.law, "eta_hat", math.nan)
+        return getattr(self.law, "eta_hat", NAN)
+
+    def learned_signal(self) -> tuple[Sequence[float], float]:
+        """(u_ILC per bin, m/s^2, not to be modified; empty without ILC) and eta_hat: what persistence saves."""
+        return (self.ilc.u if self.ilc is not None else []), self.eta_hat
+
+    def load_learned(self, u: Sequence[float], eta_hat: float, iterations: int) -> None:
+        """Resume a learned state (eta_hat clipped to [0, asmc.eta_max]: eta_max may have been lowered since)."""
+        if self.ilc is not None:
+            self.ilc.load(u, iterations)
+        law = self.law
+        if isinstance(law, laws.Asmc) and math.isfinite(eta_hat):
+            law.eta_hat = min(max(eta_hat, 0.0), law.eta_max)
 
     def apply_gains(self, p: Mapping[str, Any]) -> None:
-        """Take new live gains (validated by the caller against fts_control.core.params) between samples."""
-        law = self.law
-        if isinstance(law, laws.Pid):
-            law.kp, law.ki, law.kd = p["pid.kp"], p["pid.ki"], p["pid.kd"]
-            law.feedforward, law.i_clamp = p["pid.feedforward"], p["pid.i_clamp"]
-        else:
-            law.lambda1, law.lambda2, law.k_n = p["smc.lambda1"], p["smc.lambda2"], p["smc.k_n"]
-            law.eta, law.boundary, law.integral_clamp = p["smc.eta"], p["smc.boundary"], p["smc.integral_clamp"]
-            if isinstance(law, laws.Asmc):
-                law.phi, law.epsilon, law.eta_max = p["asmc.phi"], p["asmc.epsilon"], p["asmc.eta_max"]
-                law.eta_hat = min(law.eta_hat, law.eta_max)
-        if self.ilc is not None:
-            self.ilc.set_gains(p["ilc.kp"], p["ilc.kd"], p["ilc.lambda0"], p["ilc.q_cutoff_hz"], p["ilc.q_order"],
-                               p["ilc.lead_samples"], p["ilc.ki"])
-        self.u_min, self.u_max = float(p["u_min"]), float(p["u_max"])
-        self.params.update(p)
+        """Take new live values (validated by the caller against the table) between samples.
 
+        The law's gains, the ILC's, and the output stage's limits; each reads its own view.
+        Every view is built first, so a refused value changes nothing.
+        """
+        law_gains = type(self.law).Gains.from_params(p)
+        ilc_gains = IlcGains.from_params(p) if self.ilc is not None else None
+        self.output.configure(OutputLimits.from_params(p))      # checks the range: raises before any change
+        self.law.set_gains(law_gains)
+        if self.ilc is not None:
+            self.ilc.set_gains(ilc_gains)
+
+    def state(self) -> ControllerState:
+        """The snapshot after the last sample."""
+        law, ilc = self.law, self.ilc
+        x = self.observer.estimate
+        return ControllerState(self.u, self.u_request, self.limited, self.yd, self.e, self.u_ilc, self.eta_hat,
+                               getattr(law, "sigma", NAN), x[0], x[1], bool(self.learning), self.boundaries,
+                               self.learned, ilc.iterations if ilc is not None else 0)
+
+    # -- tool paths ------------------------------------------------------------------------------
+    def request_path(self, path: reference.ToolPath) -> None:
+        """Switch to ``path`` at the next spindle index (learning of the finishing iteration goes to the old one)."""
+        self._pending_path = path
+
+    def _switch_path(self, path: reference.ToolPath) -> None:
+        """The learned signal is kept per tool path: switching back resumes where it was."""
+        self._pending_path = None
+        ilc = self.ilc
+        if ilc is not None:
+            self._bank[self.path.fingerprint] = (list(ilc.u), ilc.iterations)
+            u, it = self._bank.get(path.fingerprint, ([0.0] * ilc.n, 0))
+            ilc.load(u, it)
+        self.path = path
+        self.path_switches += 1
+
+    # -- per sample --------------------------------------------------------------------------------
     def boundary(self) -> bool:
         """The spindle passed its index: learn from the finished iteration if allowed."""
         self.boundaries += 1
@@ -146,27 +214,12 @@ class Controller:
             self._switch_path(self._pending_path)
         return learned
 
-    def request_path(self, path: reference.ToolPath) -> None:
-        """Switch to ``path`` at the next spindle index (learning of the finishing iteration goes to the old one)."""
-        self._pending_path = path
-
-    def _switch_path(self, path: reference.ToolPath) -> None:
-        """The learned signal is kept per tool path: switching back resumes where it was."""
-        self._pending_path = None
-        ilc = self.ilc
-        if ilc is not None:
-            self._bank[self.path.fingerprint] = (list(ilc.u), ilc.iterations)
-            u, it = self._bank.get(path.fingerprint, ([0.0] * ilc.n, 0))
-            ilc.load(u, it)
-        self.path = path
-        self.path_switches += 1
-
     def step(self, y: float, theta: float, omega: float) -> float:
         """Voltage for sample k from the encoder y (m), spindle angle theta (rad) and speed omega (rad/s)."""
         x1, x2 = self.observer.update(y)
         path_eval = self.path.eval
         z, dz, ddz = path_eval(theta + omega * self._preview_ts)
-        u = self.law.step(x1, x2, z, dz * omega, ddz * omega * omega)
+        u = self.law.step(x1, x2, z, dz * omega, ddz * omega * omega, self._hold)
         yd = path_eval(theta)[0]
         e = y - yd
         self.e = e
@@ -174,23 +227,20 @@ class Controller:
         ilc = self.ilc
         if theta < self._theta_prev - PI:
             self.boundary()
+        self._theta_prev = theta
         if ilc is not None:
             j = ilc.bin(theta)
             ui = ilc.u[j]
             self.u_ilc = ui
             u += ui * self.inv_b
-        self._theta_prev = theta
-        if u > self.u_max:
-            u = self.u_max
-            self.law.hold = True
-        elif u < self.u_min:
-            u = self.u_min
-            self.law.hold = True
-        else:
-            self.law.hold = False
-            if ilc is not None:
-                ilc.record(j, e)        # a clamped sample's error is not the law's: not learned from
-                self._j = j
+        self.u_request = u
+        out = self.output
+        u, why = out.limit(u)
+        self.limited = why
+        # anti-windup: the stage's strategy says whether integrators stand still after this verdict
+        self._hold = hold = out.holds[why]
+        if ilc is not None and not hold:
+            ilc.record(j, e)            # a held sample's error is the limiter's, not the law's: not learned
         self.u = u
         self.observer.commit(u)
         return u

@@ -15,7 +15,7 @@ The memory is indexed by spindle angle: bin j covers theta in 2 pi [j - 1/2, j +
 so a speed change does not shift what was learned.  During an iteration the error of
 each bin is recorded (``record``); at the iteration boundary ``update`` runs once over
 the whole trace (numpy: a batch operation) and the new signal is played back per
-sample (``value``: a list lookup).
+sample (``u[bin(theta)]``: a list lookup).
 
 Two settings:
 * ``paper``: Q = identity and no lead, as written.  Over many iterations it diverges:
@@ -32,6 +32,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from .config import IlcGains
 
 TWO_PI = 2.0 * math.pi
 
@@ -57,45 +59,34 @@ def apply_q(signal: np.ndarray, weights: np.ndarray | None) -> np.ndarray:
 class IlcMemory:
     """The learned signal u_ILC (m/s^2, per angle bin) and the error trace it learns from."""
 
-    def __init__(self, n_bins: int, dt: float, kp: float, kd: float, lambda0: float,
-                 q_cutoff_hz: float = 0.0, q_order: int = 2, lead: int = 0, ki: float = 0.0) -> None:
+    def __init__(self, n_bins: int, dt: float, gains: IlcGains) -> None:
+        """``n_bins`` = samples_per_iteration, ``dt`` = sample_time (the time of one bin at nominal speed)."""
         if n_bins < 8:
             raise ValueError(f"samples_per_iteration must be >= 8, got {n_bins}")
         self.n = int(n_bins)
         self.dt = float(dt)          # time per bin at nominal speed, s
-        self.kp, self.kd, self.ki, self.lambda0 = kp, kd, ki, lambda0
-        self.q_cutoff_hz, self.q_order, self.lead = q_cutoff_hz, q_order, int(lead)
         self._scale = self.n / TWO_PI
         self.u: list[float] = [0.0] * self.n      # played back per sample (plain floats)
         self.iterations = 0                       # learning updates applied
-        self._configure()
+        self.set_gains(gains)
         self.clear_trace()
 
-    def _configure(self) -> None:
+    def set_gains(self, g: IlcGains) -> None:
+        """Change the learning law between iterations (live parameters): eq. (26)'s gains, Q, lead."""
+        self.gains = g
+        self.kp, self.kd, self.ki, self.lambda0 = g.kp, g.kd, g.ki, g.lambda0
+        self.q_cutoff_hz, self.q_order, self.lead = g.q_cutoff_hz, g.q_order, int(g.lead_samples)
         self._q = q_filter_response(self.n, self.dt, self.q_cutoff_hz, self.q_order)
         self._weight = np.exp(self.lambda0 * self.dt * np.arange(self.n))   # e^{lambda0 t}, eq. (26)
-
-    def set_gains(self, kp: float, kd: float, lambda0: float, q_cutoff_hz: float, q_order: int,
-                  lead: int, ki: float = 0.0) -> None:
-        """Change the learning law between iterations (live parameters)."""
-        self.kp, self.kd, self.ki, self.lambda0 = kp, kd, ki, lambda0
-        self.q_cutoff_hz, self.q_order, self.lead = q_cutoff_hz, q_order, int(lead)
-        self._configure()
 
     # -- per sample ------------------------------------------------------------
     def bin(self, theta: float) -> int:
         j = int(theta * self._scale + 0.5)
         return j - self.n if j >= self.n else j
 
-    def value(self, j: int) -> float:
-        return self.u[j]
-
     def record(self, j: int, e: float) -> None:
         self._trace[j] = e
         self._seen[j] = True
-
-    def unrecord(self, j: int) -> None:
-        self._seen[j] = False
 
     def clear_trace(self) -> None:
         self._trace = [0.0] * self.n

@@ -24,11 +24,15 @@ SAMPLE_TIME = 1e-4       # s, the rig's 10 kHz (§5.1)
 
 @dataclass(frozen=True)
 class SecondOrderModel:
-    """b / (s^2 + a2 s + a1), SI units: a1 [1/s^2], a2 [1/s], b [m/(V s^2)]."""
+    """b / (s^2 + a2 s + a1), SI units: a1 [1/s^2], a2 [1/s], b [m/(V s^2)].
 
-    a1: float = PAPER_A1
-    a2: float = PAPER_A2
-    b: float = PAPER_B
+    No defaults: the parameter table's model.* / plant.* are the only ones (they are
+    the paper's :data:`PAPER_MODEL`).
+    """
+
+    a1: float
+    a2: float
+    b: float
 
     def __post_init__(self) -> None:
         for name in ("a1", "a2", "b"):
@@ -57,6 +61,10 @@ class SecondOrderModel:
     def scaled(self, a1_rel: float = 0.0, a2_rel: float = 0.0, b_rel: float = 0.0) -> "SecondOrderModel":
         """The same model with relative deviations (model uncertainty, §2.2 Q(t))."""
         return SecondOrderModel(self.a1 * (1 + a1_rel), self.a2 * (1 + a2_rel), self.b * (1 + b_rel))
+
+
+#: the model identified in §5.2, eq. (39), in SI units.
+PAPER_MODEL = SecondOrderModel(PAPER_A1, PAPER_A2, PAPER_B)
 
 
 def expm(a: np.ndarray) -> np.ndarray:

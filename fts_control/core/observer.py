@@ -10,10 +10,14 @@ error, load and hysteresis do not bias x1, x2:
 
     x = [y, y', d],  x' = [[0, 1, 0], [-a1, -a2, 1], [0, 0, 0]] x + [0, b, 0]^T u
 
-It is a predictor: ``update(y_k, u_applied_k)`` returns x_{k+D|k}, with D the
-computation delay, using the commands already sent (which the controller knows).
-d is *not* fed back into the law: the law stays the paper's.  Per-sample path in
-plain floats (~1 us).
+It is a predictor: ``update(y_k)`` returns x_{k+D|k}, with D the computation delay
+(``delay_comp_samples``), using the commands already sent (``commit``: the controller
+knows them, after its output stage).  d is *not* fed back into the law: the law stays
+the paper's.  The filter's bandwidth is set by the process noise (``observer.*``)
+against the encoder it assumes, §5.1's 1.2 nm steps with ~1 nm rms noise
+(:data:`ENCODER_VARIANCE`: the assumption of the design, not a parameter; the
+simulator's sensor.* are the simulated encoder's own).  Per-sample path in plain
+floats (~1 us).
 """
 from __future__ import annotations
 
@@ -21,13 +25,17 @@ from collections import deque
 
 import numpy as np
 
+from .config import ObserverConfig
 from .model import SecondOrderModel, zoh
 
+#: measurement variance the filter is designed for, m^2: 1 nm rms noise and the 1.2 nm quantum's q^2/12
+ENCODER_VARIANCE = (1e-9) ** 2 + (1.2e-9) ** 2 / 12.0
 
-def kalman_gain(phi: np.ndarray, c: np.ndarray, q: np.ndarray, r: float, iterations: int = 20000) -> np.ndarray:
+
+def kalman_gain(phi: np.ndarray, c: np.ndarray, q: np.ndarray, r: float, max_steps: int = 20000) -> np.ndarray:
     """Steady-state (filter-form) Kalman gain by iterating the discrete Riccati equation."""
     p = np.eye(phi.shape[0]) * 1e-12
-    for _ in range(iterations):
+    for _ in range(max_steps):
         s = float((c @ p @ c.T)[0, 0]) + r
         k = (p @ c.T) / s
         p_post = p - k @ c @ p
@@ -41,26 +49,27 @@ def kalman_gain(phi: np.ndarray, c: np.ndarray, q: np.ndarray, r: float, iterati
 
 
 class DelayPredictor:
-    def __init__(self, model: SecondOrderModel, ts: float, delay: int, noise_rms: float = 1e-9,
-                 accel_noise: float = 2.0, dist_noise: float = 2.0e3) -> None:
-        """``accel_noise`` (m/s^2 per sample) and ``dist_noise`` (m/s^2/s) set the filter's bandwidth."""
+    """x1, x2 of eq. (4) at t_{k+D} from the encoder y_k and the commands sent."""
+
+    def __init__(self, model: SecondOrderModel, ts: float, cfg: ObserverConfig) -> None:
+        """``cfg.accel_noise`` (m/s^2 per sample) and ``cfg.dist_noise`` (m/s^3) set the filter's bandwidth."""
         a = np.array([[0.0, 1.0, 0.0], [-model.a1, -model.a2, 1.0], [0.0, 0.0, 0.0]])
         b = np.array([[0.0], [model.b], [0.0]])
         phi, gam = zoh(a, b, ts)
         c = np.array([[1.0, 0.0, 0.0]])
-        q = np.diag([0.0, (accel_noise * ts) ** 2, (dist_noise * ts) ** 2])
-        r = max(noise_rms, 1e-12) ** 2 + (1.2e-9) ** 2 / 12.0
-        k = kalman_gain(phi, c, q, r)
+        q = np.diag([0.0, (cfg.accel_noise * ts) ** 2, (cfg.dist_noise * ts) ** 2])
+        k = kalman_gain(phi, c, q, ENCODER_VARIANCE)
         self.gain = k.ravel()
         self.phi, self.gam = phi, gam.ravel()
         self._phi = [[float(v) for v in row] for row in phi]
         self._gam = [float(v) for v in gam.ravel()]
         self._k = [float(v) for v in k.ravel()]
-        self.delay = int(delay)
+        self.delay = int(cfg.delay_samples)
         self.reset()
 
     def reset(self) -> None:
         self.x = [0.0, 0.0, 0.0]            # prior x_{k|k-1}
+        self._post = (0.0, 0.0, 0.0)        # posterior x_{k|k}
         self.started = False
         self._sent: deque[float] = deque([0.0] * self.delay)   # commands not yet acting
 
@@ -100,15 +109,10 @@ class DelayPredictor:
                       phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u,
                       x2]
 
-    def amend(self, u_old: float, u_new: float) -> None:
-        """The command sent at this sample was ``u_new``, not ``u_old`` (an outer limiter changed it)."""
-        if self.delay:
-            self._sent[-1] = u_new
-        elif u_old == u_old:
-            d = u_new - u_old
-            g = self._gam
-            self.x[0] += g[0] * d
-            self.x[1] += g[1] * d
+    @property
+    def estimate(self) -> tuple[float, float, float]:
+        """The filtered estimate x_{k|k} = (y, y', d) at the last sample: m, m/s, m/s^2."""
+        return self._post
 
     @property
     def disturbance(self) -> float:

@@ -11,6 +11,18 @@ same file is a ``--params-file`` for ``ros2 run`` and a scenario for
 
 Defaults are the *tuned* settings; ``config/profiles/paper.yaml`` restores the
 paper's own constants (lambda1 = 500, lambda2 = 0.3, Q = identity, no lead).
+The table holds the *only* default of every value: classes take typed, frozen views
+of the validated values (:mod:`fts_control.core.config`), no defaults of their own.
+
+Each node declares and validates only its own parameters and those it shares
+(``Spec.node``; :func:`node_names`, :func:`validate` with ``node=``), each from the
+files given to *it*.  Shared: ``scenario``, ``sample_time``, ``spindle.rpm`` and
+``reference.cycles_per_rev`` by all three (the simulator turns the spindle and cuts at
+the tool-path frequency; controller and supervisor check a table tool path at the
+scenario's speed); the rest of ``reference.*``, ``model.*``, ``u_min``, ``u_max`` and
+``max_extrapolation`` by controller and supervisor (the supervisor measures against
+the same path and accepts a new one only as the controller would).  Offline,
+:func:`load` without ``node`` gives every node's values: the experiment runs them all.
 """
 from __future__ import annotations
 
@@ -24,9 +36,13 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from .model import PAPER_A1, PAPER_A2, PAPER_B, SAMPLE_TIME
+from .output_stage import AntiWindup
 
 LAWS = ("pid", "smc", "asmc", "ilc_asmc")
 INF = math.inf
+NODES = ("controller", "simulator", "supervisor")
+CS = "controller+supervisor"                        # Spec.node of a value both share
+ALL3 = "controller+simulator+supervisor"            # shared by all three, named: see spindle.rpm
 
 
 class ParameterError(ValueError):
@@ -41,8 +57,13 @@ class Spec:
     lo: float | None = None
     hi: float | None = None
     choices: tuple[str, ...] | None = None
-    node: str = "all"          # which node declares it: controller | simulator | supervisor | all
+    node: str = "all"          # who declares it: controller | simulator | supervisor, '+'-joined, or all
     live: bool = False         # may be changed while running (ros2 param set)
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
+        """The nodes that declare it."""
+        return NODES if self.node == "all" else tuple(self.node.split("+"))
 
     @property
     def kind(self) -> type:
@@ -122,26 +143,27 @@ SPECS: tuple[Spec, ...] = (
     _s("scenario", "nominal", "scenario name (a label for logs and reports)"),
     _s("sample_time", SAMPLE_TIME, "control period in s (paper §5.1: 10 kHz)", 1e-5, 1e-2),
     _s("samples_per_iteration", 5000, "ILC memory length: samples (angle bins) in one iteration = "
-       "one spindle revolution (paper §5.3: 0.5 s at 10 kHz)", 100, 200000),
+       "one spindle revolution (paper §5.3: 0.5 s at 10 kHz)", 100, 200000, node="controller"),
     _s("seed", 1, "random seed of the simulated noise and disturbances", 0, 2**31 - 1, node="simulator"),
     # --- reference (tool path z(theta)) -------------------------------------
     _s("reference.kind", "sine", "tool path: sine (the paper's), harmonics, or table (CSV file)",
-       choices=("sine", "harmonics", "table")),
-    _s("reference.amplitude", 20e-6, "sine peak in m (paper §5.3: 20 um)", 0.0, 50e-6),
+       choices=("sine", "harmonics", "table"), node=CS),
+    _s("reference.amplitude", 20e-6, "sine peak in m (paper §5.3: 20 um)", 0.0, 50e-6, node=CS),
     _s("reference.cycles_per_rev", 20, "undulations per spindle revolution (40 Hz at 120 rpm)", 0, 1000),
-    _s("reference.offset", 0.0, "constant offset of the tool path in m", -50e-6, 50e-6),
-    _s("reference.phase", 0.0, "phase of the sine in rad", -2 * math.pi, 2 * math.pi),
-    _s("reference.harmonic_orders", [20.0], "harmonics kind: orders (per revolution)", 0.0, 1000.0),
-    _s("reference.harmonic_amplitudes", [20e-6], "harmonics kind: amplitudes in m", 0.0, 50e-6),
-    _s("reference.harmonic_phases", [0.0], "harmonics kind: phases in rad", -2 * math.pi, 2 * math.pi),
-    _s("reference.table_file", "", "table kind: CSV file of (angle rad, z m) rows"),
-    _s("reference.stroke", 50e-6, "FTS stroke: |z| allowed in m", 1e-6, 1e-3),
+    _s("reference.offset", 0.0, "constant offset of the tool path in m", -50e-6, 50e-6, node=CS),
+    _s("reference.phase", 0.0, "phase of the sine in rad", -2 * math.pi, 2 * math.pi, node=CS),
+    _s("reference.harmonic_orders", [20.0], "harmonics kind: orders (per revolution)", 0.0, 1000.0, node=CS),
+    _s("reference.harmonic_amplitudes", [20e-6], "harmonics kind: amplitudes in m", 0.0, 50e-6, node=CS),
+    _s("reference.harmonic_phases", [0.0], "harmonics kind: phases in rad", -2 * math.pi, 2 * math.pi, node=CS),
+    _s("reference.table_file", "", "table kind: CSV file of (angle rad, z m) rows", node=CS),
+    _s("reference.stroke", 50e-6, "FTS stroke: |z| allowed in m", 1e-6, 1e-3, node=CS),
     # --- controller ---------------------------------------------------------
     _s("law", "ilc_asmc", "control law", choices=LAWS, node="controller"),
-    _s("model.a1", PAPER_A1, "controller model a1 = k_f/m in 1/s^2 (eq. 39)", 1.0, 1e10, node="controller"),
-    _s("model.a2", PAPER_A2, "controller model a2 = k_c/m in 1/s (eq. 39)", 0.0, 1e6, node="controller"),
+    _s("model.a1", PAPER_A1, "controller model a1 = k_f/m in 1/s^2 (eq. 39)", 1.0, 1e10,
+       node=CS),
+    _s("model.a2", PAPER_A2, "controller model a2 = k_c/m in 1/s (eq. 39)", 0.0, 1e6, node=CS),
     _s("model.b", PAPER_B, "controller model b in m/(V s^2) (eq. 39, 2.229e7 um/V -> SI)", 1e-3, 1e6,
-       node="controller"),
+       node=CS),
     _s("delay_comp_samples", 1, "computation delay the controller predicts across, samples", 0, 5,
        node="controller"),
     _s("preview_samples", 1.25, "reference preview in samples (tool path is known ahead in angle)", 0.0, 20.0,
@@ -150,8 +172,12 @@ SPECS: tuple[Spec, ...] = (
        "(higher = faster, noisier velocity)", 1e-6, 1e6, node="controller"),
     _s("observer.dist_noise", 200.0, "state predictor: drift rate of the disturbance state, m/s^3",
        1e-6, 1e9, node="controller"),
-    _s("u_min", -10.0, "output clamp, lower, V (DAC range)", -10.0, 0.0, node="controller", live=True),
-    _s("u_max", 10.0, "output clamp, upper, V (DAC range)", 0.0, 10.0, node="controller", live=True),
+    _s("u_min", -10.0, "output clamp, lower, V (DAC range)", -10.0, 0.0, node=CS, live=True),
+    _s("u_max", 10.0, "output clamp, upper, V (DAC range)", 0.0, 10.0, node=CS, live=True),
+    _s("anti_windup", AntiWindup.CONDITIONAL_INTEGRATION.value, "what the integrators (surface and PID "
+       "integral, eta_hat, the ILC trace) do while the output stage limits, control_toolbox's names: "
+       "conditional_integration (stand still) or none (go on)", choices=tuple(a.value for a in AntiWindup),
+       node="controller"),
     _s("pid.kp", 3.445e5, "PID proportional gain, V/m", 0.0, 1e8, node="controller", live=True),
     _s("pid.ki", 1.838e8, "PID integral gain, V/(m s)", 0.0, 1e12, node="controller", live=True),
     _s("pid.kd", 215.3, "PID derivative gain, V s/m", 0.0, 1e4, node="controller", live=True),
@@ -203,7 +229,7 @@ SPECS: tuple[Spec, ...] = (
     _s("require_arming", True, "learn at a boundary only if the supervisor announced it (learning stops when "
        "the supervisor is gone)", node="controller"),
     _s("max_extrapolation", 0.01, "longest the spindle phase is extrapolated before it counts as missing, s",
-       1e-4, 10.0, node="all"),
+       1e-4, 10.0, node=CS),
     _s("iterations", 10, "supervisor: iterations in the run (0 = unlimited)", 0, 10**9, node="supervisor"),
     _s("on_done", "stop", "supervisor after the last iteration or on convergence: stop the run, freeze "
        "learning, or continue", choices=("stop", "freeze", "continue"), node="supervisor"),
@@ -270,16 +296,43 @@ SPECS: tuple[Spec, ...] = (
     _s("dac.bits", 16, "DAC resolution, bits (§5.1: NI PCI-6259)", 0, 32, node="simulator"),
     _s("dac.range", 10.0, "DAC range +-V; also the saturation", 0.1, 100.0, node="simulator"),
     _s("spindle.rpm", 120.0, "spindle speed, rpm (one revolution = one ILC iteration, 0.5 s); live: a CNC "
-       "speed change (0 stops the spindle)", 0.0, 10000.0, node="simulator", live=True),
+       "speed change (0 stops the spindle)", 0.0, 10000.0, node=ALL3,
+       live=True),
     _s("spindle.ripple", 0.0, "relative speed ripple amplitude (0.05 = +-5 %)", 0.0, 0.5, node="simulator"),
     _s("spindle.ripple_hz", 0.7, "speed ripple frequency, Hz", 0.0, 100.0, node="simulator"),
 )
 
 SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
+for _spec in SPECS:
+    if not set(_spec.nodes) <= set(NODES):
+        raise ValueError(f"parameter table: {_spec.name} has an unknown node label {_spec.node!r}")
 
 
-def defaults() -> dict[str, Any]:
-    return {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in SPECS}
+def roles(node: str) -> list[str]:
+    """The ``Spec.node`` labels that ``node`` declares: its own, ``all`` and every shared label naming it.
+
+    What :func:`fts_control.ros.parameters.declare_parameters` takes as ``roles``.
+    """
+    if node not in NODES:
+        raise ValueError(f"unknown node {node!r}: expected one of {', '.join(NODES)}")
+    return sorted({s.node for s in SPECS if node in s.nodes})
+
+
+def node_names(node: str) -> set[str]:
+    """The parameters ``node`` declares (its own and the shared ones)."""
+    return {s.name for s in SPECS if node in s.nodes}
+
+
+def shared_names() -> set[str]:
+    """The parameters more than one node declares (listed in the module docstring)."""
+    return {s.name for s in SPECS if len(s.nodes) > 1}
+
+
+def defaults(names: Iterable[str] | None = None) -> dict[str, Any]:
+    """The table's defaults (of ``names`` only, if given)."""
+    keep = None if names is None else set(names)
+    return {s.name: (list(s.default) if isinstance(s.default, list) else s.default) for s in SPECS
+            if keep is None or s.name in keep}
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -294,45 +347,58 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def validate(values: Mapping[str, Any], source: str = "parameters",
-             declared: set[str] | None = None) -> dict[str, Any]:
+             declared: set[str] | None = None, node: str | None = None) -> dict[str, Any]:
     """Check names and ranges; return a complete, typed parameter dict.
 
-    ``declared``: the names a node has; rules between parameters apply only among those.
+    Without ``declared`` and ``node``: every parameter of the table (the offline
+    experiment, which runs every node in one loop).  ``node``: that node's own and shared
+    parameters only (:func:`node_names`); values of other nodes' parameters in ``values``
+    (a scenario file holds them all) are left out unchecked: they are not this node's.
+    ``declared``: the names a node has (the ROS bridge passes what it declared); the result
+    holds those only, and the rules between parameters apply only among them.
     """
-    out = defaults()
+    names: set[str] | None = None
+    if node is not None:
+        names = node_names(node)
+    if declared is not None:
+        names = set(declared) if names is None else names & set(declared)
+    out = defaults(names)
     for name, value in values.items():
         spec = SPEC_BY_NAME.get(name)
         if spec is None:
             raise ParameterError(f"{source}: unknown parameter '{name}'")
+        if names is not None and name not in names:
+            continue
         try:
             out[name] = spec.check(value)
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}") from None
     try:
-        check_consistency(out, declared)
+        check_consistency(out, names)
     except ParameterError as exc:
         raise ParameterError(f"{source}: {exc}") from None
     return out
 
 
 def check_consistency(p: Mapping[str, Any], declared: set[str] | None = None) -> None:
-    """Rules that tie parameters together (among the ``declared`` ones, if given)."""
+    """Rules that tie parameters together, among those present in ``p`` (and ``declared``, if given)."""
 
     def has(*names: str) -> bool:
-        return declared is None or all(n in declared for n in names)
-    if p["u_min"] >= p["u_max"]:
+        return all(n in p and (declared is None or n in declared) for n in names)
+    if has("u_min", "u_max") and p["u_min"] >= p["u_max"]:
         raise ParameterError(f"parameter 'u_min' ({p['u_min']}) must be below 'u_max' ({p['u_max']})")
-    n = len(p["reference.harmonic_orders"])
-    if len(p["reference.harmonic_amplitudes"]) != n or len(p["reference.harmonic_phases"]) != n:
+    harmonics = ("reference.harmonic_orders", "reference.harmonic_amplitudes", "reference.harmonic_phases")
+    if has(*harmonics) and len({len(p[n]) for n in harmonics}) != 1:
         raise ParameterError("parameters 'reference.harmonic_orders', 'reference.harmonic_amplitudes' and "
                              "'reference.harmonic_phases' must have the same length")
-    if has("safety.safe_voltage") and not p["u_min"] <= p["safety.safe_voltage"] <= p["u_max"]:
+    if has("safety.safe_voltage", "u_min", "u_max") and not p["u_min"] <= p["safety.safe_voltage"] <= p["u_max"]:
         raise ParameterError(f"parameter 'safety.safe_voltage' ({p['safety.safe_voltage']}) must lie in "
                              f"[u_min, u_max] = [{p['u_min']}, {p['u_max']}]")
-    if has("safety.watchdog_timeout") and p["safety.watchdog_timeout"] < p["sample_time"]:
+    if has("safety.watchdog_timeout", "sample_time") and p["safety.watchdog_timeout"] < p["sample_time"]:
         raise ParameterError(f"parameter 'safety.watchdog_timeout' ({p['safety.watchdog_timeout']}) must be at "
                              f"least one sample_time ({p['sample_time']})")
-    if len(p["multi_freq.orders"]) != len(p["multi_freq.amplitudes"]):
+    if has("multi_freq.orders", "multi_freq.amplitudes") and \
+            len(p["multi_freq.orders"]) != len(p["multi_freq.amplitudes"]):
         raise ParameterError("parameters 'multi_freq.orders' and 'multi_freq.amplitudes' must have the "
                              "same length")
 
@@ -381,10 +447,10 @@ def config_dir() -> Path:
     env = os.environ.get("FTS_CONFIG_DIR")
     candidates = [Path(env)] if env else []
     candidates.append(Path(__file__).resolve().parents[2] / "config")
-    try:  # an ament install (colcon build or ros2 run)
-        from ament_index_python.packages import get_package_share_directory  # noqa: WPS433
+    try:  # an ament install (colcon build or ros2 run); imported here: only then is it there
+        from ament_index_python.packages import get_package_share_directory
         candidates.append(Path(get_package_share_directory("fts_control")) / "config")
-    except Exception:  # noqa: BLE001 - not installed through ament: fine
+    except (ImportError, LookupError, OSError):  # no ament, package unknown to it, AMENT_PREFIX_PATH unset
         pass
     import sys
     candidates.append(Path(sys.prefix) / "share" / "fts_control" / "config")
@@ -414,8 +480,11 @@ def profile_path(name: str) -> Path:
 
 
 def load(scenario: str = "nominal", profile: str = "tuned", files: Iterable[str] = (),
-         overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Defaults, then the scenario file, then a profile, then extra files, then overrides."""
+         overrides: Mapping[str, Any] | None = None, node: str | None = None) -> dict[str, Any]:
+    """Defaults, then the scenario file, then a profile, then extra files, then overrides.
+
+    ``node``: only what that node sees (see :func:`validate`); default: every node's parameters.
+    """
     values: dict[str, Any] = {}
     spath = scenario_path(scenario)
     values.update(read_yaml(spath))
@@ -430,4 +499,4 @@ def load(scenario: str = "nominal", profile: str = "tuned", files: Iterable[str]
         sources.append(str(f))
     if overrides:
         values.update(overrides)
-    return validate(values, source=" + ".join(sources))
+    return validate(values, source=" + ".join(sources), node=node)

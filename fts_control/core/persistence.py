@@ -38,6 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from .config import PersistenceConfig
+
 FORMAT = "fts_control.learned_signal"
 VERSION = 1
 PAYLOAD = "float64-le"
@@ -65,11 +67,7 @@ class LearnedState:
 
         eta_max is a live parameter: it may have been lowered since the save.
         """
-        if controller.ilc is not None:
-            controller.ilc.load(self.u, self.iterations)
-        law = controller.law
-        if hasattr(law, "eta_hat") and math.isfinite(self.eta_hat):
-            law.eta_hat = min(max(self.eta_hat, 0.0), law.eta_max)
+        controller.load_learned(self.u, self.eta_hat, self.iterations)
 
 
 # -- what the learned signal depends on ----------------------------------------------------
@@ -95,7 +93,7 @@ def fingerprint(p: Mapping[str, Any], tool_path: str | None = None) -> dict[str,
     the learning away.
     """
     if tool_path is None:
-        from . import reference  # noqa: WPS433 - only when the caller has no path at hand
+        from . import reference  # only when the caller has no path at hand (a table is read for it)
         tool_path = reference.build(p).fingerprint
     return {
         "law": str(p["law"]),
@@ -382,7 +380,8 @@ class BackgroundSaver:
     ``last_error`` and counted, never raised into the caller's loop.
     """
 
-    def __init__(self, path: str | os.PathLike, fp: Mapping[str, Any], min_interval_s: float = 0.0) -> None:
+    def __init__(self, path: str | os.PathLike, fp: Mapping[str, Any], min_interval_s: float) -> None:
+        """``min_interval_s``: persistence.save_period (0: save every boundary's state)."""
         self.path = Path(path)
         self.fp = dict(fp)
         self.min_interval_s = float(min_interval_s)
@@ -400,10 +399,10 @@ class BackgroundSaver:
     @classmethod
     def from_params(cls, p: Mapping[str, Any], fp: Mapping[str, Any]) -> BackgroundSaver | None:
         """From ``persistence.path`` (empty: no persistence, None) and ``persistence.save_period``."""
-        path = p.get("persistence.path", "")
-        if not path:
+        cfg = PersistenceConfig.from_params(p)
+        if not cfg.path:
             return None
-        return cls(path, fp, p.get("persistence.save_period", 5.0))
+        return cls(cfg.path, fp, cfg.save_period)
 
     def submit(self, u: Sequence[float], eta_hat: float, iterations: int) -> None:
         job = _Job(list(u), float(eta_hat), int(iterations))
@@ -459,7 +458,7 @@ class BackgroundSaver:
             self._last_start = t0
             try:
                 save(self.path, job.u, job.eta_hat, job.iterations, self.fp)
-            except BaseException as exc:  # noqa: BLE001 - recorded, the loop must go on
+            except BaseException as exc:  # recorded, never raised: the control loop must go on
                 with cv:
                     self.last_error = exc
                     self.stats.errors += 1

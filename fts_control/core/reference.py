@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, Protocol, Sequence
 
-from .model import PAPER_A1, PAPER_A2, PAPER_B
+from .config import PathLimits, ReferenceConfig
 
 TWO_PI = 2.0 * math.pi
 
@@ -27,7 +27,7 @@ class SinePath:
 
     __slots__ = ("amplitude", "cycles", "offset", "phase", "peak", "fingerprint", "_a1", "_a2")
 
-    def __init__(self, amplitude: float, cycles_per_rev: int, offset: float = 0.0, phase: float = 0.0) -> None:
+    def __init__(self, amplitude: float, cycles_per_rev: int, offset: float, phase: float) -> None:
         self.amplitude, self.cycles, self.offset, self.phase = amplitude, int(cycles_per_rev), offset, phase
         self._a1 = amplitude * self.cycles
         self._a2 = -amplitude * self.cycles * self.cycles
@@ -44,7 +44,7 @@ class HarmonicPath:
     """A sum of spindle harmonics: z = offset + sum_i A_i sin(n_i theta + phi_i)."""
 
     def __init__(self, orders: Sequence[float], amplitudes: Sequence[float], phases: Sequence[float],
-                 offset: float = 0.0) -> None:
+                 offset: float) -> None:
         if not (len(orders) == len(amplitudes) == len(phases)):
             raise ValueError("harmonic orders, amplitudes and phases must have the same length")
         for n in orders:
@@ -68,28 +68,40 @@ class HarmonicPath:
 
 
 def build(p: Mapping[str, Any]) -> ToolPath:
-    """The tool path the parameters describe (``reference.*``)."""
-    kind = p["reference.kind"]
+    """The tool path the parameters describe (``reference.*``; a table is checked against :class:`PathLimits`)."""
+    cfg = ReferenceConfig.from_params(p)
+    return build_path(cfg, PathLimits.from_params(p) if cfg.kind == "table" else None)
+
+
+def build_path(cfg: ReferenceConfig, limits: PathLimits | None) -> ToolPath:
+    """The tool path of ``cfg``; ``limits`` (needed for a table) are what the plant can follow at the speed."""
+    kind = cfg.kind
     if kind == "sine":
-        path: ToolPath = SinePath(p["reference.amplitude"], p["reference.cycles_per_rev"], p["reference.offset"],
-                                  p["reference.phase"])
+        path: ToolPath = SinePath(cfg.amplitude, cfg.cycles_per_rev, cfg.offset, cfg.phase)
     elif kind == "harmonics":
-        path = HarmonicPath(p["reference.harmonic_orders"], p["reference.harmonic_amplitudes"],
-                            p["reference.harmonic_phases"], p["reference.offset"])
+        path = HarmonicPath(cfg.harmonic_orders, cfg.harmonic_amplitudes, cfg.harmonic_phases, cfg.offset)
     elif kind == "table":
-        from .toolpath_table import TablePath  # noqa: WPS433 - optional, loads a file
-        # checked against what this plant can follow at this speed with this output range
-        path = TablePath.from_csv(p["reference.table_file"], stroke=p["reference.stroke"],
-                                  rpm=p.get("spindle.rpm", 120.0),
-                                  dac_range=min(abs(p.get("u_min", -10.0)), abs(p.get("u_max", 10.0))),
-                                  a1=p.get("model.a1", PAPER_A1), a2=p.get("model.a2", PAPER_A2),
-                                  b=p.get("model.b", PAPER_B))
+        from .toolpath_table import TablePath  # optional: it loads a file and needs numpy's spline maths
+        if limits is None:
+            raise ValueError("a table tool path is checked against the plant: PathLimits needed")
+        path = TablePath.from_csv(cfg.table_file, limits)
     else:  # validated by params already
         raise ValueError(f"unknown reference.kind {kind!r}")
-    if path.peak > p["reference.stroke"]:
+    if path.peak > cfg.stroke:
         raise ValueError(f"tool path peak {path.peak:.3e} m exceeds the FTS stroke "
-                         f"reference.stroke = {p['reference.stroke']:.3e} m")
+                         f"reference.stroke = {cfg.stroke:.3e} m")
     return path
+
+
+MAX_SPEC_CHARS = 1 << 16    # a tool-path message longer than this is not a map of reference.* parameters
+
+
+def _revolution(value: Any) -> int:
+    """``from_revolution`` of a tool-path message: a whole revolution number >= 0, else ValueError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or value != int(value) or not 0 <= value < 2**53:
+        raise ValueError(f"tool path: from_revolution = {value!r} must be a whole number >= 0")
+    return int(value)
 
 
 def from_spec(text: str, base: Mapping[str, Any]) -> tuple[ToolPath, dict[str, Any]]:
@@ -104,17 +116,21 @@ def from_spec(text: str, base: Mapping[str, Any]) -> tuple[ToolPath, dict[str, A
     import yaml
 
     from . import params as P
+    if not isinstance(text, str) or len(text) > MAX_SPEC_CHARS:
+        raise ValueError(f"tool path: the YAML text must be a string of at most {MAX_SPEC_CHARS} characters")
     try:
         spec = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ValueError(f"tool path: malformed YAML: {exc}") from None
+        raise ValueError(f"tool path: malformed YAML: {str(exc)[:200]}") from None
+    except RecursionError:          # nested thousands deep: a hostile message, not a tool path
+        raise ValueError("tool path: YAML nested too deep") from None
     if not isinstance(spec, Mapping):
         raise ValueError("tool path: expected a YAML map of reference.* parameters")
     given: dict[str, Any] = {}
     for key, value in spec.items():
         key = str(key)
         if key == "from_revolution":
-            given[key] = int(value)
+            given[key] = _revolution(value)
             continue
         name = key if key.startswith("reference.") else f"reference.{key}"
         if not name.startswith("reference.") or name not in P.SPEC_BY_NAME:

@@ -30,7 +30,7 @@ Validation (each fault is a :class:`ToolPathError` naming the file and the
 * stroke: |z| <= ``stroke`` at every row and everywhere on the spline (a spline
   can overshoot between rows);
 * plant: at ``rpm`` the feed-forward voltage u = (a1 z + a2 z' w + z'' w^2) / b
-  must stay within (1 - margin) * dac_range, the margin being held back for
+  (eq. 8's u_eq on the path) must stay within (1 - margin) * dac_range, the margin being held back for
   the feedback law and the learned signal; and the inertial acceleration
   |z'' w^2| alone must stay within b (1 - margin) dac_range.  The second check
   matters near the resonance (sqrt(a1) = 247 Hz), where the spring and inertia
@@ -47,12 +47,13 @@ from typing import Sequence
 
 import numpy as np
 
-from .model import PAPER_A1, PAPER_A2, PAPER_B
+from .config import PathLimits
 
 TWO_PI = 2.0 * math.pi
 MIN_POINTS = 8             # rows per revolution, at least
 MAX_GAP = math.pi / 4.0    # rad, largest allowed angle step between rows (wrap included)
 DEFAULT_TABLE_SIZE = 8192  # uniform points per revolution of the evaluation table
+MARGIN = 0.2               # of the output range, kept for the feedback and the learned signal
 
 
 class ToolPathError(ValueError):
@@ -141,19 +142,21 @@ class TablePath:
     """A periodic tool path from (angle, z) points: ``eval(theta) -> (z, z', z'')`` in m, m/rad, m/rad^2.
 
     Build it with :meth:`from_csv` (a file) or directly from arrays (tests, CAM
-    code).  The plant limits default to the paper's model (eq. 39) and the rig's
-    ±10 V DAC at the paper's 120 rpm.
+    code).  ``limits`` (stroke, spindle speed, output range, model: a
+    :class:`~fts_control.core.config.PathLimits` view of the parameters) is what
+    it is checked against; ``margin`` of the output range is kept for the feedback
+    and the learned signal.
     """
 
     __slots__ = ("angles", "z", "source", "stroke", "rpm", "peak", "fingerprint", "table_size",
                  "max_voltage", "max_accel", "_rows", "_scale", "_h2")
 
-    def __init__(self, angles: Sequence[float], z: Sequence[float], *, stroke: float = 50e-6,
-                 rpm: float = 120.0, dac_range: float = 10.0, margin: float = 0.2,
-                 a1: float = PAPER_A1, a2: float = PAPER_A2, b: float = PAPER_B,
-                 table_size: int = DEFAULT_TABLE_SIZE, source: str = "<arrays>",
+    def __init__(self, angles: Sequence[float], z: Sequence[float], limits: PathLimits, *,
+                 margin: float = MARGIN, table_size: int = DEFAULT_TABLE_SIZE, source: str = "<arrays>",
                  lines: Sequence[int] | None = None) -> None:
         """``lines``: the file line of each point, for messages (default: row numbers 1..N)."""
+        stroke, rpm, dac_range = limits.stroke, limits.rpm, limits.dac_range
+        a1, a2, b = limits.a1, limits.a2, limits.b
         self.source = source
         ang = np.asarray(angles, dtype=float).ravel()
         zz = np.asarray(z, dtype=float).ravel()
@@ -260,9 +263,8 @@ class TablePath:
                                     f"{stroke:.4e} m")
 
     @classmethod
-    def from_csv(cls, path: str | os.PathLike, *, stroke: float = 50e-6, rpm: float = 120.0,
-                 dac_range: float = 10.0, margin: float = 0.2, a1: float = PAPER_A1, a2: float = PAPER_A2,
-                 b: float = PAPER_B, table_size: int = DEFAULT_TABLE_SIZE) -> "TablePath":
+    def from_csv(cls, path: str | os.PathLike, limits: PathLimits, *, margin: float = MARGIN,
+                 table_size: int = DEFAULT_TABLE_SIZE) -> "TablePath":
         """Load and validate a table file.
 
         A relative path that does not exist from the working directory is also
@@ -274,7 +276,7 @@ class TablePath:
             raise ToolPathError("reference.table_file is empty: a table tool path needs a CSV file")
         if not p.is_absolute() and not p.exists():
             try:
-                from .params import config_dir  # noqa: WPS433 - lazy: only for relative names
+                from .params import config_dir  # lazy: only for relative names
                 alt = config_dir() / p
                 if alt.exists():
                     p = alt
@@ -311,8 +313,7 @@ class TablePath:
             lines.append(no)
         if not angles:
             raise ToolPathError(f"{p}: no data rows (the file is empty or holds only comments/a header)")
-        return cls(angles, zs, stroke=stroke, rpm=rpm, dac_range=dac_range, margin=margin, a1=a1, a2=a2, b=b,
-                   table_size=table_size, source=str(p), lines=lines)
+        return cls(angles, zs, limits, margin=margin, table_size=table_size, source=str(p), lines=lines)
 
     def eval(self, theta: float) -> tuple[float, float, float]:
         """(z, dz/dtheta, d2z/dtheta2) at any finite angle theta (rad), wrapped into [0, 2 pi).

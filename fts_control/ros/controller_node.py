@@ -36,6 +36,7 @@ runs, so both give the same numbers):
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Any
@@ -53,7 +54,7 @@ from ..core.controller import Controller
 from ..core.safety import SafeController
 from .wire import JointStateWire, decode
 
-ROLES = ["controller"]
+ROLES = P.roles("controller")   # its own parameters and the shared ones (core.params)
 
 
 class ControllerNode(LifecycleNode):
@@ -61,10 +62,11 @@ class ControllerNode(LifecycleNode):
         super().__init__(name, namespace=namespace, **kw)
         guards.refuse_invalid_transitions(self)      # an invalid transition is refused, never raised
         self.callback_errors = guards.CallbackErrors()   # the loop's own, once it runs
+        self.bad_boundaries = 0                          # iteration_boundary messages refused
         self.start_errors: list[str] = []
         self.p = parameters.declare_parameters(self, ROLES, errors=self.start_errors)
         self.declare_parameter("autostart", True)
-        self.ts_ns = int(round(float(self.p.get("sample_time", 1e-4)) * 1e9))
+        self.ts_ns = int(round(float(self.p["sample_time"]) * 1e9))
 
         self.pub_cmd = self.create_publisher(JointState, "command", qos.QOS_SAMPLES)
         self.pub_state = self.create_publisher(JointState, "controller_state", qos.QOS_STATE)
@@ -75,7 +77,7 @@ class ControllerNode(LifecycleNode):
                                                      qos.QOS_LATCHED)
         self.sub_active_path = self.create_subscription(String, "active_tool_path", self.on_active_path,
                                                         qos.QOS_LATCHED)
-        self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p.get("max_extrapolation", 0.01))
+        self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
         self.create_service(Trigger, "~/reset_learning", self._srv_reset)
         self.create_service(SetBool, "~/set_learning", self._srv_set_learning)
         self.create_service(Trigger, "~/reset_fault", self._srv_reset_fault)
@@ -202,7 +204,7 @@ class ControllerNode(LifecycleNode):
         self._last_t_ns, self._last_wall = t_ns, time.monotonic()
         core = self.core
         if not self.active:                          # inactive: ramp to the safe voltage, hold it
-            self._publish(t_ns, core.yd, safe.limiter.ramp(safe.safe_voltage, safe.limiter.du))
+            self._publish(t_ns, core.yd, safe.ramp_to_safe())
             return
         theta = self.spindle.theta_at(t_ns)
         if theta is None:
@@ -215,8 +217,8 @@ class ControllerNode(LifecycleNode):
         if core.learned != self._learned_seen:       # a boundary learned: save it (worker thread)
             self._learned_seen = core.learned
             if self.saver is not None:
-                self.saver.submit(core.ilc.u if core.ilc is not None else [], core.eta_hat, core.learned
-                                  + self.loaded_iterations)
+                u_ilc, eta_hat = core.learned_signal()
+                self.saver.submit(u_ilc, eta_hat, core.learned + self.loaded_iterations)
         if self.samples % self.state_div == 0:
             self._publish_state(t_ns)
 
@@ -225,35 +227,35 @@ class ControllerNode(LifecycleNode):
         safe = self.safe
         if not self._wall or safe is None or not self.active or self.samples == 0:
             return None
-        if now - self._last_wall > safe.watchdog.timeout_s:
+        if now - self._last_wall > safe.watchdog_timeout:
             u = safe.tick(now)
             if safe.faulted:
                 # stamped with the sample time the simulator is expected to be at
                 t_ns = self._last_t_ns + int((now - self._last_wall) * 1e9) // self.ts_ns * self.ts_ns
                 self._publish(t_ns, self.core.yd, u)
                 self._last_t_ns, self._last_wall = t_ns, now
-        return safe.watchdog.timeout_s
+        return safe.watchdog_timeout
 
     def _publish(self, t_ns: int, yd: float, u: float) -> None:
         self.pub_cmd.publish(self._cmd.pack(t_ns, (yd, u)))
 
     def _publish_state(self, t_ns: int) -> None:
-        core = self.core
+        st = self.core.state()
         s = self._state
         stamps.set_stamp(s.header.stamp, t_ns)
-        pos = s.position
-        pos[0] = core.eta_hat
-        pos[1] = getattr(core.law, "sigma", 0.0)
-        pos[2] = core.u_ilc
-        x = core.observer.x
-        pos[3] = x[0]
-        pos[4] = x[1]
+        pos = s.position                             # mutated in place: no new message per publish
+        pos[0], pos[1], pos[2], pos[3], pos[4] = st.eta_hat, st.sigma, st.u_ilc, st.x1_hat, st.x2_hat
         self.pub_state.publish(s)
 
     def on_boundary(self, msg: JointState) -> None:
         """The supervisor announced iteration n: arm learning at the next spindle index."""
         values = dict(zip(msg.name, msg.position))
-        n = int(values.get("iteration", -1))
+        it = values.get("iteration", -1.0)
+        if not (math.isfinite(it) and it == int(it) and -1 <= it < 2**53):
+            self.get_logger().warning(f"iteration_boundary refused: iteration {it!r} is not a whole number")
+            self.bad_boundaries += 1
+            return
+        n = int(it)
         key = (n, stamps.stamp_ns(msg.header.stamp))
         if key == self._last_boundary_key or self.core is None:
             return                                   # the same announcement again (latched re-delivery)
@@ -279,11 +281,8 @@ class ControllerNode(LifecycleNode):
 
     # -- slow path ---------------------------------------------------------------------------
     def _apply_live(self, p: dict) -> None:
-        if self.core is not None:
-            self.core.apply_gains(p)
-            self.safe.set_output_range(p["u_min"], p["u_max"])
-            self.safe.limiter.set_slew_rate(p["safety.slew_rate"])
-            self.safe.safe_voltage = p["safety.safe_voltage"]
+        if self.safe is not None:
+            self.safe.apply_live(p)                  # gains, output limits, safe voltage
 
     def _srv_reset(self, request, response):
         if self.core is None:
@@ -313,7 +312,7 @@ class ControllerNode(LifecycleNode):
         if self.safe is None:
             response.success, response.message = False, "not configured"
             return response
-        reason = self.safe.watchdog.reason
+        reason = self.safe.fault_reason
         response.success = self.safe.reset_fault()
         response.message = f"fault reset ({reason})" if response.success else "no fault latched"
         self.get_logger().warning(response.message)
@@ -334,6 +333,8 @@ class ControllerNode(LifecycleNode):
                   "limited": s["limited"], "faults": s["faults"], "state": s["state"],
                   "fault_reason": s["fault_reason"] or "", "persistence": self.persistence_note}
         values.update({f"rejected.{k}": v for k, v in s["rejected_by"].items() if v})
+        if self.bad_boundaries:
+            values["refused.iteration_boundary"] = self.bad_boundaries
         if self.callback_errors.total:
             values["callback_errors"] = self.callback_errors.summary()
             values["last_callback_error"] = self.callback_errors.last

@@ -28,6 +28,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from ..core import params as P
 from . import inline_loop, parameters, process, qos, stamps
 from .wire import JointStateWire, decode
 from fts_sim.plant import FtsPlant
@@ -36,7 +37,7 @@ from fts_sim.plant import FtsPlant
 class SimulatorNode(Node):
     def __init__(self, name: str = "simulator", namespace: str = "", **kw: Any) -> None:
         super().__init__(name, namespace=namespace, **kw)
-        self.p = parameters.declare_parameters(self, ["simulator"])
+        self.p = parameters.declare_parameters(self, P.roles("simulator"))
         self.plant = FtsPlant(self.p)
         self.ts_ns = int(round(self.p["sample_time"] * 1e9))
         self.lockstep = self.p["mode"] == "lockstep"

@@ -13,11 +13,11 @@ import argparse
 import json
 import sys
 import time
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Iterator, Mapping
 
 from ..core import params as P
-from ..core.controller import Controller
-from ..core.metrics import ErrorAccumulator, IterationMetrics, header, row
+from ..core.closed_loop import ClosedLoop, SampleHook
+from ..core.metrics import IterationMetrics, header, row
 
 #: Table 1 (nominal) and Table 2 (1 N load) of the paper, nm.
 PAPER_TABLE = {
@@ -27,34 +27,14 @@ PAPER_TABLE = {
 }
 
 
-def run(p: Mapping[str, Any], iterations: int,
-        on_sample: Callable[[int, float, float, float, float, Controller], None] | None = None,
-        ) -> Iterator[IterationMetrics]:
-    """Yield the metrics of each iteration (1-based) of ``p['law']`` on the scenario ``p``."""
-    from fts_sim.plant import FtsPlant  # noqa: WPS433 - the plant is the simulator's
+def run(p: Mapping[str, Any], iterations: int, on_sample: SampleHook | None = None) -> Iterator[IterationMetrics]:
+    """Yield the metrics of each iteration (1-based) of ``p['law']`` on the scenario ``p``.
 
-    plant = FtsPlant(p)
-    ctrl = Controller(p)
-    path_eval = ctrl.path.eval
-    peak = ctrl.path.peak
-    acc = ErrorAccumulator()
-    sp = plant.spindle
-    rev0 = sp.revolution
-    it = 1
-    while it <= iterations:
-        theta = sp.theta
-        y_true = plant.x[plant.out_index]
-        u = ctrl.step(plant.measure(), theta, sp.omega)
-        yd = path_eval(theta)[0]
-        acc.add(y_true - yd, yd)
-        if on_sample is not None:
-            on_sample(plant.k, y_true, yd, u, theta, ctrl)
-        plant.apply(u)
-        if sp.revolution != rev0:
-            rev0 = sp.revolution
-            yield acc.result(it, peak)
-            acc.reset()
-            it += 1
+    The loop is :class:`fts_control.core.closed_loop.ClosedLoop`; ``on_sample(sample, controller)``
+    is its per-sample hook.
+    """
+    for r in ClosedLoop(p).run(iterations, on_sample):
+        yield r.true
 
 
 def table(scenario: str, iterations: int, profile: str = "tuned", overrides: Mapping[str, Any] | None = None,

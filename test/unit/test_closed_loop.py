@@ -6,27 +6,16 @@ import sys
 import pytest
 
 from fts_control.core import params as P
-from fts_control.tools.experiment import run
+from fts_control.core.closed_loop import ClosedLoop, FeedForward, LoopSample
+from fts_control.core.controller import Controller, ControllerState
 from fts_control.core.params import ParameterError
-from fts_sim.plant import FtsPlant
+from fts_control.tools.experiment import run
 
 
 def open_loop_rms(iterations=2):
     """The inverse-model feed-forward alone: what no feedback achieves."""
-    from fts_control.core.metrics import ErrorAccumulator
-    from fts_control.core.reference import build
     p = P.load("nominal")
-    plant, path = FtsPlant(p), build(p)
-    m = p["model.a1"], p["model.a2"], p["model.b"]
-    acc = ErrorAccumulator()
-    sp = plant.spindle
-    while sp.revolution < iterations:
-        th, w = sp.theta, sp.omega
-        z, dz, ddz = path.eval(th + w * 1e-4)
-        if sp.revolution == iterations - 1:
-            acc.add(plant.y_true - path.eval(th)[0], z)
-        plant.apply((m[0] * z + m[1] * dz * w + ddz * w * w) / m[2])
-    return acc.result(iterations).e_rms
+    return list(ClosedLoop(p, FeedForward(p)).run(iterations))[-1].true.e_rms
 
 
 @pytest.mark.parametrize("law", ["pid", "smc", "asmc", "ilc_asmc"])
@@ -79,7 +68,8 @@ def test_experiment_cli_json_and_error_exit(tmp_path):
 def test_yaml_numbers_without_exponent_sign_are_numbers(tmp_path):
     """YAML 1.1 keeps 4.0e5 a string; ROS 2 reads a double: so do we."""
     f = tmp_path / "g.yaml"
-    f.write_text("/**:\n  ros__parameters:\n    ilc:\n      kp: 4.0e5\n    multi_freq:\n      amplitudes: [1e-1, 2.0e-1, 3e-1]\n")
+    f.write_text("/**:\n  ros__parameters:\n    ilc:\n      kp: 4.0e5\n"
+                 "    multi_freq:\n      amplitudes: [1e-1, 2.0e-1, 3e-1]\n")
     p = P.load("nominal", files=[str(f)])
     assert p["ilc.kp"] == 4.0e5 and p["multi_freq.amplitudes"] == [0.1, 0.2, 0.3]
 
@@ -91,3 +81,28 @@ def test_stable_without_the_hysteresis(law):
     ms = list(run(p, 4))
     assert ms[-1].e_rms < 150e-9 and ms[-1].e_max < 600e-9
     assert ms[-1].e_rms <= ms[1].e_rms * 1.05
+
+
+def test_the_loop_hook_sees_every_sample_and_the_encoder_metrics():
+    p = P.load("nominal", overrides={"law": "ilc_asmc"})
+    seen: list[tuple[LoopSample, ControllerState]] = []
+    loop = ClosedLoop(p)
+    res = list(loop.run(2, lambda s, ctrl: seen.append((s, ctrl.state())), encoder_metrics=True))
+    assert [r.iteration for r in res] == [1, 2] and [r.revolution for r in res] == [1, 2]
+    assert len(seen) == loop.samples == 10000 and [s.k for s, _ in seen] == list(range(10000))
+    assert res[1].t_ns == 10000 * 100_000
+    assert [r.true for r in res] == list(run(p, 2))                     # the experiment is this loop
+    s, st = seen[-1]
+    assert st.u == s.u and st.yd == s.yd and st.e == s.y_meas - s.yd and st.learned == 1
+    assert res[1].encoder.e_rms == pytest.approx(res[1].true.e_rms, rel=0.05)
+    # max_samples: stops inside the first iteration, which is not yielded
+    short = ClosedLoop(p)
+    assert list(short.run(3, max_samples=1200)) == [] and short.samples == 1200
+
+
+def test_the_loop_takes_any_controller_and_plant():
+    p = P.load("nominal", overrides={"law": "pid"})
+    ctrl = Controller(p)
+    loop = ClosedLoop(p, ctrl)
+    assert loop.controller is ctrl
+    assert list(loop.run(1))[0].true == list(run(p, 1))[0]

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fts_control.tools import identify as I
 from fts_control.core import params as P
 from fts_control.core.model import SecondOrderModel
+from fts_control.tools import identify as I
 from fts_sim.plant import FtsPlant
 
 REPO = Path(__file__).resolve().parents[2]

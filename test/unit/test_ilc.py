@@ -4,9 +4,16 @@ import math
 import numpy as np
 import pytest
 
+from fts_control.core.config import IlcGains
 from fts_control.core.ilc import IlcMemory, apply_q, q_filter_response
 
 N, DT = 1000, 1e-4
+
+
+def memory(kp, kd, lambda0, q_cutoff_hz=0.0, lead=0, ki=0.0, q_order=2):
+    """A memory with these gains (identity Q and no lead unless given: eq. 26 as written)."""
+    return IlcMemory(N, DT, IlcGains(kp=kp, kd=kd, ki=ki, lambda0=lambda0, q_cutoff_hz=q_cutoff_hz,
+                                     q_order=q_order, lead_samples=lead))
 
 
 def fill(mem, e):
@@ -15,7 +22,7 @@ def fill(mem, e):
 
 
 def test_update_is_eq_26_in_this_sign_convention():
-    mem = IlcMemory(N, DT, kp=2.0e6, kd=300.0, lambda0=0.5, q_cutoff_hz=0.0, lead=0)
+    mem = memory(kp=2.0e6, kd=300.0, lambda0=0.5)
     t = np.arange(N) * DT
     e = 1e-7 * np.sin(2 * np.pi * 40 * t) + 3e-8 * np.cos(2 * np.pi * 120 * t)
     fill(mem, e)
@@ -30,7 +37,7 @@ def test_update_is_eq_26_in_this_sign_convention():
 
 
 def test_lead_advances_the_increment():
-    mem = IlcMemory(N, DT, kp=1.0, kd=0.0, lambda0=0.0, lead=3)
+    mem = memory(kp=1.0, kd=0.0, lambda0=0.0, lead=3)
     e = np.zeros(N)
     e[500] = 1.0
     fill(mem, e)
@@ -56,7 +63,7 @@ def test_q_filter_is_zero_phase_and_low_pass():
 
 
 def test_angle_bins_and_gap_filling():
-    mem = IlcMemory(N, DT, kp=1.0, kd=0.0, lambda0=0.0)
+    mem = memory(kp=1.0, kd=0.0, lambda0=0.0)
     assert mem.bin(0.0) == 0
     assert mem.bin(2 * math.pi * 999.6 / N) == 0             # rounds to the nearest bin, wraps
     assert mem.bin(2 * math.pi * 10 / N) == 10
@@ -68,7 +75,7 @@ def test_angle_bins_and_gap_filling():
 
 
 def test_unusable_trace_learns_nothing():
-    mem = IlcMemory(N, DT, kp=1.0, kd=0.0, lambda0=0.0)
+    mem = memory(kp=1.0, kd=0.0, lambda0=0.0)
     for j in range(N // 4):
         mem.record(j, 1.0)
     assert not mem.update() and mem.u == [0.0] * N

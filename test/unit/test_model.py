@@ -4,11 +4,20 @@ import math
 import numpy as np
 import pytest
 
-from fts_control.core.model import PAPER_A1, PAPER_A2, PAPER_B, SecondOrderModel, continuous_matrices, expm, zoh
+from fts_control.core.model import (
+    PAPER_A1,
+    PAPER_A2,
+    PAPER_B,
+    PAPER_MODEL,
+    SecondOrderModel,
+    continuous_matrices,
+    expm,
+    zoh,
+)
 
 
 def test_paper_model_in_si():
-    m = SecondOrderModel()
+    m = PAPER_MODEL
     assert m.b == pytest.approx(22.29)                     # 2.229e7 um/V -> m/V
     assert m.dc_gain == pytest.approx(9.2375e-6, rel=1e-4)  # 9.24 um/V
     assert m.natural_frequency_hz == pytest.approx(247.23, abs=0.01)
@@ -16,14 +25,14 @@ def test_paper_model_in_si():
 
 
 def test_expm_matches_eigen_decomposition():
-    a, _ = continuous_matrices(SecondOrderModel())
+    a, _ = continuous_matrices(PAPER_MODEL)
     w, v = np.linalg.eig(a * 1e-3)
     ref = (v @ np.diag(np.exp(w)) @ np.linalg.inv(v)).real
     assert np.allclose(expm(a * 1e-3), ref, rtol=1e-10, atol=1e-14)
 
 
 def test_zoh_dc_gain_and_resonance():
-    m = SecondOrderModel()
+    m = PAPER_MODEL
     a, b = continuous_matrices(m)
     ts = 1e-4
     phi, gam = zoh(a, b, ts)
@@ -36,7 +45,7 @@ def test_zoh_dc_gain_and_resonance():
 
 
 def test_zoh_step_response_is_exact_at_the_samples():
-    m = SecondOrderModel()
+    m = PAPER_MODEL
     a, b = continuous_matrices(m)
     ts = 1e-4
     phi, gam = zoh(a, b, ts)
@@ -52,6 +61,6 @@ def test_zoh_step_response_is_exact_at_the_samples():
 
 def test_model_rejects_nonsense():
     with pytest.raises(ValueError, match="model.a1"):
-        SecondOrderModel(a1=-1.0)
+        SecondOrderModel(-1.0, PAPER_A2, PAPER_B)
     with pytest.raises(ValueError, match="model.b"):
-        SecondOrderModel(b=float("nan"))
+        SecondOrderModel(PAPER_A1, PAPER_A2, float("nan"))

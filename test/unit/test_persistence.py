@@ -226,7 +226,7 @@ def test_quarantine_keeps_the_bytes_and_never_overwrites(saved):
 # -- background saver ------------------------------------------------------------------------------
 def test_background_saver_newest_wins_and_copies(tmp_path):
     path = tmp_path / "bg.bin"
-    bs = S.BackgroundSaver(path, FP)
+    bs = S.BackgroundSaver(path, FP, 0.0)
     try:
         for i in range(50):
             u, eta, it = state(i)
@@ -258,7 +258,7 @@ def test_background_saver_spaces_saves_but_flush_does_not_wait(tmp_path):
 
 
 def test_background_saver_records_errors_instead_of_raising(tmp_path):
-    bs = S.BackgroundSaver(tmp_path / "no" / "such" / "dir" / "bg.bin", FP)
+    bs = S.BackgroundSaver(tmp_path / "no" / "such" / "dir" / "bg.bin", FP, 0.0)
     bs.submit(*state(1))                                     # never raises on the hot path
     assert bs.flush(5.0)
     assert isinstance(bs.last_error, OSError) and bs.stats.errors == 1
@@ -269,9 +269,13 @@ def test_background_saver_records_errors_instead_of_raising(tmp_path):
 
 
 def test_background_saver_from_params(tmp_path):
-    assert S.BackgroundSaver.from_params({}, FP) is None      # no path: no persistence
-    bs = S.BackgroundSaver.from_params({"persistence.path": str(tmp_path / "p.bin"),
-                                        "persistence.save_period": 2.0}, FP)
+    assert S.BackgroundSaver.from_params(P.load("nominal"), FP) is None      # no path: no persistence
+    bs = S.BackgroundSaver.from_params(P.load("nominal", overrides={"persistence.path": str(tmp_path / "p.bin")}),
+                                       FP)
+    assert bs.min_interval_s == 0.0                                         # the table's one default
+    assert bs.close()
+    bs = S.BackgroundSaver.from_params(P.load("nominal", overrides={"persistence.path": str(tmp_path / "p.bin"),
+                                                                    "persistence.save_period": 2.0}), FP)
     assert bs.min_interval_s == 2.0
     assert bs.close()
 
@@ -280,7 +284,7 @@ def test_submit_does_not_wait_for_a_slow_disk(tmp_path, monkeypatch):
     gate = threading.Event()
     real_save = S.save
     monkeypatch.setattr(S, "save", lambda *a, **k: (gate.wait(5.0), real_save(*a, **k)))
-    bs = S.BackgroundSaver(tmp_path / "slow.bin", FP)
+    bs = S.BackgroundSaver(tmp_path / "slow.bin", FP, 0.0)
     t0 = time.perf_counter()
     for i in range(20):
         bs.submit(*state(i))

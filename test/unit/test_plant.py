@@ -76,13 +76,13 @@ def test_one_sample_computation_delay():
 
 
 def test_spindle_angle_closed_form_and_revolutions():
-    sp = Spindle(120.0)
+    sp = Spindle(120.0, 0.0, 0.0)
     sp.advance_to(0.5 * 3 + 0.125)           # 3.25 revolutions at 2 rev/s
     assert sp.revolution == 3 and sp.theta == pytest.approx(math.pi / 2)
-    rip = Spindle(120.0, ripple=0.05, ripple_hz=0.7)
+    rip = Spindle(120.0, 0.05, 0.7)
     rip.advance_to(10.0)
     # mean speed is unchanged by a sinusoidal ripple: after whole ripple periods the angle is exact
-    rip2 = Spindle(120.0, ripple=0.05, ripple_hz=0.5)
+    rip2 = Spindle(120.0, 0.05, 0.5)
     rip2.advance_to(10.0)
     assert rip2.total_angle == pytest.approx(4 * math.pi * 10.0, rel=1e-12)
     sp.set_rpm(60.0, 2.0)

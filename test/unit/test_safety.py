@@ -1,4 +1,5 @@
-"""The per-sample guard: input validation, watchdog, output limiter, SafeController (incl. property tests)."""
+"""The per-sample guard: input validation, watchdog, SafeController (incl. property tests); the output stage has
+its own tests (test_output_stage.py)."""
 import math
 
 import pytest
@@ -6,8 +7,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fts_control.core import params as P
+from fts_control.core.config import SafetyLimits
 from fts_control.core.controller import Controller
-from fts_control.core.safety import (FAULT, OK, WAITING, InputGuard, OutputLimiter, SafeController, Watchdog)
+from fts_control.core.output_stage import CLAMP, NONFINITE
+from fts_control.core.safety import FAULT, OK, WAITING, InputGuard, SafeController, Watchdog
 
 TWO_PI = 2.0 * math.pi
 TS = 1e-4
@@ -22,10 +25,21 @@ def make_params(**ov):
     return P.load("nominal", overrides={"law": "ilc_asmc", "reference.amplitude": 2e-8, **ov})
 
 
+LIMITS = SafetyLimits.from_params(P.defaults())     # the table's y_max, omega_max, stop settings
+
+
+def guard() -> InputGuard:
+    return InputGuard.from_limits(LIMITS)
+
+
+def watchdog(timeout: float = 2 * TS) -> Watchdog:
+    return Watchdog(timeout, LIMITS.spindle_stop_omega, LIMITS.spindle_stop_time)
+
+
 def make_safe(slew=2.0e4, timeout=2 * TS, stop_omega=1.0, stop_time=0.1, safe_voltage=0.0, **ov):
-    c = Controller(make_params(**ov))
-    sc = SafeController(c, InputGuard(), Watchdog(timeout, stop_omega, stop_time),
-                        OutputLimiter(c.u_min, c.u_max, slew, c.ts), safe_voltage)
+    """The slew limit is the controller's output stage's (safety.slew_rate); guard and watchdog as given."""
+    c = Controller(make_params(**{"safety.slew_rate": slew}, **ov))
+    sc = SafeController(c, guard(), Watchdog(timeout, stop_omega, stop_time), safe_voltage)
     return sc, c
 
 
@@ -79,14 +93,14 @@ def test_guard_accepts_edges_of_the_ranges():
 
 def test_guard_takes_other_integer_stamps():
     np = pytest.importorskip("numpy")
-    g = InputGuard()
+    g = guard()
     assert g.check(0.0, 1.0, W, np.int64(7)) and g.last_stamp == 7 and type(g.last_stamp) is int
     assert not g.check(0.0, 1.0, W, np.int64(7)) and g.counts["stamp_duplicate"] == 1
 
 
 # -- Watchdog -------------------------------------------------------------------------------------------
 def test_watchdog_waits_for_the_first_sample_then_detects_stale():
-    wd = Watchdog(2 * TS)
+    wd = watchdog()
     assert wd.check(100.0) and wd.state == WAITING              # no sample yet: not a fault
     assert wd.sample(0, 0.0, W) and wd.state == OK
     assert wd.check(2 * TS)
@@ -95,22 +109,22 @@ def test_watchdog_waits_for_the_first_sample_then_detects_stale():
 
 
 def test_watchdog_late_sample_and_stamp_gap():
-    wd = Watchdog(2 * TS)
+    wd = watchdog()
     wd.sample(0, 0.0, W)
     assert not wd.sample(NS, 3 * TS, W) and "stale" in wd.reason   # arrived, but too late
-    wd = Watchdog(2 * TS)
+    wd = watchdog()
     wd.sample(0, 0.0, W)
     assert not wd.sample(3 * NS, TS, W) and wd.reason.startswith("missing samples")
 
 
 def test_watchdog_tolerates_one_lost_sample_and_float_clock_rounding():
-    wd = Watchdog(2 * TS)
+    wd = watchdog()
     for k in range(0, 200000, 2):                               # every other sample lost: gaps of 2 T
         assert wd.sample(k * NS, k * TS, W), (k, wd.reason)
 
 
 def test_watchdog_spindle_stop_after_spin_up_only():
-    wd = Watchdog(2 * TS, stop_omega=1.0, stop_time_s=0.01)
+    wd = Watchdog(2 * TS, 1.0, 0.01)
     for k in range(300):                                        # not started yet: no fault
         assert wd.sample(k * NS, k * TS, 0.0)
     k0 = 300
@@ -125,7 +139,7 @@ def test_watchdog_spindle_stop_after_spin_up_only():
 
 
 def test_watchdog_latches_keeps_the_first_reason_and_resets():
-    wd = Watchdog(2 * TS)
+    wd = watchdog()
     wd.sample(0, 0.0, W)
     wd.check(1.0)
     reason = wd.reason
@@ -138,46 +152,21 @@ def test_watchdog_latches_keeps_the_first_reason_and_resets():
 
 
 def test_watchdog_clock_backwards_faults():
-    wd = Watchdog(2 * TS)
+    wd = watchdog()
     wd.sample(0, 10.0, W)
     assert wd.check(10.0 - TS)                                  # within the tolerance of a timeout
     assert not wd.check(1.0) and wd.reason.startswith("clock went backwards")
 
 
 def test_watchdog_inf_disables():
-    wd = Watchdog(math.inf, stop_omega=1.0, stop_time_s=math.inf)
+    wd = Watchdog(math.inf, 1.0, math.inf)
     wd.sample(0, 0.0, W)
     assert wd.sample(10**15, 1e6, 0.0) and wd.check(1e9)
 
 
-# -- OutputLimiter ----------------------------------------------------------------------------------------
-def test_limiter_slew_and_clamp():
-    lim = OutputLimiter(-10.0, 10.0, 1.0e4, TS)                 # 1 V per sample
-    assert lim.limit(0.5) == 0.5 and not lim.limited
-    assert lim.limit(5.0) == 1.5 and lim.limited
-    assert lim.limit(-5.0) == 0.5 and lim.limited
-    for _ in range(20):
-        u = lim.limit(50.0)
-    assert u == 10.0 and lim.limited
-    assert lim.limit(math.nan) == 10.0 and lim.limited and lim.nonfinite == 1
-    assert lim.limit(9.5) == 9.5 and not lim.limited
-
-
-def test_limiter_narrowed_range_wins_and_ramp():
-    lim = OutputLimiter(-10.0, 10.0, 1.0e4, TS, u0=8.0)
-    lim.set_range(-5.0, 5.0)
-    assert lim.u == 5.0 and lim.limit(9.0) == 5.0
-    assert lim.ramp(0.0, 1.0) == 4.0
-    assert lim.ramp(0.0, 0.25) == 3.75
-    assert lim.ramp(0.0, 99.0) == 2.75                          # never more than one sample's step
-    assert lim.ramp(-99.0, 99.0) == 1.75 and lim.ramp(math.nan, 1.0) == 1.75
-    with pytest.raises(ValueError):
-        OutputLimiter(1.0, -1.0, 1.0, TS)
-
-
 # -- SafeController, unit ----------------------------------------------------------------------------------
 def test_good_stream_is_the_bare_controller():
-    sc, _ = make_safe(slew=1e9, samples_per_iteration=N_BINS)
+    sc, _ = make_safe(slew=1e7, samples_per_iteration=N_BINS)
     bare = Controller(make_params(samples_per_iteration=N_BINS))
     for y, th, om, stamp, now in good_samples(400):
         assert sc.step(y, th, om, stamp, now) == bare.step(y, th, om)
@@ -208,7 +197,7 @@ def test_fault_ramps_to_safe_voltage_freezes_learning_and_latches():
         sc.step(*smp)
     c.ilc.load([1e-3] * N_BINS, 5)
     u_ilc, eta = list(c.ilc.u), c.law.eta_hat
-    sc.limiter.reset(-6.0)                                       # the output is somewhere far from safe
+    sc.output.reset(-6.0)                                        # the output is somewhere far from safe
     now = s[-1][4]
     outs = []
     for k in range(1, 12):                                       # no samples: tick at the sample rate
@@ -267,10 +256,12 @@ def test_reset_fault_accepts_a_restarted_clock():
     assert sc.steps == steps + 15 and sc.status()["state"] == OK
 
 
-def test_set_output_range_moves_both_clamps():
-    sc, c = make_safe(slew=1e9)
-    sc.set_output_range(-1.0, 2.0)
-    assert (c.u_min, c.u_max, sc.limiter.u_min, sc.limiter.u_max) == (-1.0, 2.0, -1.0, 2.0)
+def test_live_limits_reach_the_one_output_stage():
+    sc, c = make_safe(slew=1e7)
+    sc.apply_live(make_params(**{"u_min": -1.0, "u_max": 2.0, "safety.safe_voltage": 0.5,
+                                 "safety.slew_rate": 5e3}))
+    assert sc.output is c.output and (c.u_min, c.u_max, c.output.slew_rate) == (-1.0, 2.0, 5e3)
+    assert sc.safe_voltage == 0.5
     for smp in good_samples(50):
         assert -1.0 <= sc.step(*smp) <= 2.0
 
@@ -288,10 +279,11 @@ def test_limiting_holds_the_law_and_informs_the_observer():
     s = good_samples(50)
     for smp in s:
         u = sc.step(*smp)
-        if sc.limiter.limited:
-            assert c.law.hold is True
-            assert c.u == u and c.observer._sent[-1] == u
-    assert sc.status()["limited"] > 0
+        st_ = c.state()
+        if st_.limited:
+            assert c._hold is True                               # conditional integration: next sample holds
+            assert st_.u == u != st_.u_request and c.observer._sent[-1] == u
+    assert sc.status()["limited"] == sc.status()["slew_limited"] > 0
 
 
 def test_non_finite_controller_output_faults_and_holds():
@@ -299,8 +291,8 @@ def test_non_finite_controller_output_faults_and_holds():
     s = good_samples(20)
     for smp in s[:10]:
         u = sc.step(*smp)
-    c.step = lambda y, th, om: math.nan
-    assert sc.step(*s[10]) == u
+    c.ilc.u = [math.nan] * c.ilc.n                               # a learned signal gone bad: NaN request
+    assert sc.step(*s[10]) == u and c.state().limited == NONFINITE
     assert sc.faulted and sc.status()["fault_reason"] == "controller output non-finite"
     assert math.isfinite(sc.step(*s[11]))
 
@@ -312,23 +304,23 @@ def test_tick_holds_without_fault_and_ramps_at_real_time_rate():
         u = sc.step(*smp)
     assert sc.tick(s[-1][4] + 0.5) == u and not sc.faulted
     sc.watchdog.trip("test")
-    sc.limiter.reset(5.0)
+    sc.output.reset(5.0)
     t = s[-1][4] + 0.5
     assert sc.tick(t + TS / 2) == pytest.approx(4.5)             # half a period: half a step
     assert sc.tick(t + TS / 2) == pytest.approx(4.5)             # no time passed: no change
     assert sc.tick(t + 100.0) == pytest.approx(3.5)              # long gap: still one step at most
 
 
-def test_from_params_works_before_and_after_the_specs_exist():
+def test_from_params_reads_the_table_and_the_overrides():
     p = make_params()
     sc = SafeController.from_params(p)
-    assert sc.watchdog.timeout_s == pytest.approx(2 * p["sample_time"])
-    assert sc.limiter.slew_rate == 2.0e4 and sc.safe_voltage == 0.0
-    q = dict(p, **{"safety.safe_voltage": 1.5, "safety.slew_rate": 5e3, "safety.watchdog_timeout": 1e-3,
-                   "safety.spindle_stop_omega": 2.0, "safety.spindle_stop_time": 0.2, "safety.y_max": 1e-4,
-                   "safety.omega_max": 100.0})
-    sc = SafeController.from_params(q, Controller(p))
-    assert (sc.safe_voltage, sc.limiter.slew_rate, sc.watchdog.timeout_s) == (1.5, 5e3, 1e-3)
+    assert sc.watchdog_timeout == pytest.approx(2 * p["sample_time"])
+    assert sc.output.slew_rate == 2.0e4 and sc.safe_voltage == 0.0
+    q = make_params(**{"safety.safe_voltage": 1.5, "safety.slew_rate": 5e3, "safety.watchdog_timeout": 1e-3,
+                       "safety.spindle_stop_omega": 2.0, "safety.spindle_stop_time": 0.2, "safety.y_max": 1e-4,
+                       "safety.omega_max": 100.0})
+    sc = SafeController.from_params(q)
+    assert (sc.safe_voltage, sc.output.slew_rate, sc.watchdog_timeout) == (1.5, 5e3, 1e-3)
     assert (sc.watchdog.stop_omega, sc.watchdog.stop_time_s) == (2.0, 0.2)
     assert (sc.guard.y_max, sc.guard.omega_max) == (1e-4, 100.0)
 
@@ -459,8 +451,8 @@ def test_rejected_samples_change_nothing_compared_with_the_good_stream_alone(ins
 
 def test_lost_samples_pause_learning_for_the_iteration():
     """A gap in the stamps (samples lost or rejected in their slot) is a transient, not the plant: not learned."""
-    sc_gap, c_gap = make_safe(slew=1e9, timeout=1.0, samples_per_iteration=N_BINS)
-    sc_ok, c_ok = make_safe(slew=1e9, timeout=1.0, samples_per_iteration=N_BINS)
+    sc_gap, c_gap = make_safe(slew=1e7, timeout=1.0, samples_per_iteration=N_BINS)
+    sc_ok, c_ok = make_safe(slew=1e7, timeout=1.0, samples_per_iteration=N_BINS)
     good = good_samples(600)
     for k, smp in enumerate(good):
         sc_ok.step(*smp)
@@ -475,4 +467,4 @@ def test_a_clamped_sample_is_not_learned_from():
     c = Controller(p)
     for y, th, om, _, _ in good_samples(50):
         c.step(y - 1e-6, th, om)                  # 1 um too short: the law asks for more than 0.01 V
-    assert c.law.hold and not any(c.ilc.trace()[1])
+    assert c.state().limited == CLAMP and c._hold and not any(c.ilc.trace()[1])

@@ -54,7 +54,7 @@ def test_switching_back_resumes_the_learned_signal():
 def test_pending_switch_waits_for_the_index():
     p = P.load("nominal", overrides={"law": "asmc"})
     ctrl = Controller(p)
-    other = reference.SinePath(10e-6, 10)
+    other = reference.SinePath(10e-6, 10, 0.0, 0.0)
     ctrl.request_path(other)
     for k in range(100):
         ctrl.step(0.0, k * 2e-4 * 2 * 3.14159, 12.566)

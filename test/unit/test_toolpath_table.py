@@ -6,6 +6,7 @@ fault must name the file and the line an operator has to fix.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from fts_control.core import params
+from fts_control.core.config import PathLimits
 from fts_control.core.reference import SinePath, build
 from fts_control.core.toolpath_table import MAX_GAP, TablePath, ToolPathError
 
@@ -24,6 +26,12 @@ FREEFORM = CONFIG / "toolpaths" / "freeform.csv"
 
 PREFIX = "# a test table\nangle_rad, z_m\n\n"   # 3 lines: row k of a table is on line k + 4
 FIRST_LINE = 4
+LIM = PathLimits.from_params(params.defaults())     # the table's: 50 um stroke, 120 rpm, +-10 V, eq. (39)
+
+
+def lim(**kw) -> PathLimits:
+    """The table's limits with some changed (stroke, rpm, u_min, u_max, a1, a2, b)."""
+    return dataclasses.replace(LIM, **kw)
 
 
 def rows_of(angles, z) -> list[str]:
@@ -47,9 +55,9 @@ def fault_line(exc: pytest.ExceptionInfo) -> int:
     return int(m.group(1))
 
 
-def refused(f: Path, **kw) -> pytest.ExceptionInfo:
+def refused(f: Path, margin: float | None = None, **kw) -> pytest.ExceptionInfo:
     with pytest.raises(ToolPathError) as exc:
-        TablePath.from_csv(f, **kw)
+        TablePath.from_csv(f, lim(**kw), **({} if margin is None else {"margin": margin}))
     assert str(f) in str(exc.value), "the message must name the file"
     return exc
 
@@ -57,8 +65,8 @@ def refused(f: Path, **kw) -> pytest.ExceptionInfo:
 # --- exactness, periodicity, continuity ----------------------------------------------
 
 def test_sine_table_matches_analytic_sine():
-    tp = TablePath.from_csv(SINE20)
-    sp = SinePath(20e-6, 20)
+    tp = TablePath.from_csv(SINE20, LIM)
+    sp = SinePath(20e-6, 20, 0.0, 0.0)
     peak = 20e-6
     thetas = np.random.default_rng(3).uniform(-30.0, 30.0, 5000).tolist() + [0.0, 1e-12, TWO_PI - 1e-12, TWO_PI]
     err = np.array([[a - b for a, b in zip(tp.eval(t), sp.eval(t))] for t in thetas])
@@ -69,12 +77,12 @@ def test_sine_table_matches_analytic_sine():
 
 
 def test_eval_returns_plain_floats():
-    z = TablePath.from_csv(SINE20).eval(1.0)
+    z = TablePath.from_csv(SINE20, LIM).eval(1.0)
     assert all(type(v) is float for v in z)
 
 
 def test_periodic_in_theta():
-    tp = TablePath.from_csv(FREEFORM)
+    tp = TablePath.from_csv(FREEFORM, LIM)
     for t in np.linspace(0.0, TWO_PI, 97).tolist():
         ref = tp.eval(t)
         for k in (-3, -1, 1, 2, 10):
@@ -89,7 +97,7 @@ def test_continuous_across_the_wrap_with_uneven_angles():
     ang = np.sort(0.3 + rng.uniform(0.0, TWO_PI - 0.35, 40))
     ang[0] = 0.3
     z = 5e-6 * np.sin(ang) + 2e-6 * np.cos(3 * ang + 0.2)
-    tp = TablePath(ang, z)
+    tp = TablePath(ang, z, LIM)
     eps = 1e-11                                          # rad; z' ~ 1e-5 m/rad moves z by 2e-16 m across it
     for t in [0.0] + ang.tolist():
         left, right = tp.eval(t - eps), tp.eval(t + eps)
@@ -102,7 +110,7 @@ def test_continuous_across_the_wrap_with_uneven_angles():
 
 
 def test_derivatives_are_those_of_z():
-    tp = TablePath.from_csv(FREEFORM)
+    tp = TablePath.from_csv(FREEFORM, LIM)
     h = 1e-4
     for t in np.linspace(0.0, TWO_PI, 61).tolist():
         z_m, z_0, z_p = tp.eval(t - h), tp.eval(t), tp.eval(t + h)
@@ -111,29 +119,46 @@ def test_derivatives_are_those_of_z():
 
 
 def test_fingerprint_and_peak():
-    a = TablePath.from_csv(SINE20)
-    b = TablePath.from_csv(FREEFORM)
+    a = TablePath.from_csv(SINE20, LIM)
+    b = TablePath.from_csv(FREEFORM, LIM)
     assert a.fingerprint != b.fingerprint
     assert a.fingerprint.startswith("table:") and "sha256=" in a.fingerprint
     assert 17.9e-6 < b.peak <= 20e-6
     th = TWO_PI * np.arange(720) / 720
-    c = TablePath(th, 20e-6 * np.sin(20 * th))
+    c = TablePath(th, 20e-6 * np.sin(20 * th), LIM)
     assert c.fingerprint == a.fingerprint           # same values, whatever the file's comments
-    d = TablePath(th, 20e-6 * np.sin(20 * th) * (1 + 1e-12))
+    d = TablePath(th, 20e-6 * np.sin(20 * th) * (1 + 1e-12), LIM)
     assert d.fingerprint != a.fingerprint
 
 
 def test_freeform_passes_at_120_rpm_and_build_uses_tables():
-    TablePath.from_csv(FREEFORM, rpm=120.0)
+    TablePath.from_csv(FREEFORM, lim(rpm=120.0))
     p = params.load("nominal", overrides={"reference.kind": "table", "reference.table_file": str(SINE20)})
     path = build(p)
     assert isinstance(path, TablePath)
 
 
+def test_the_controller_checks_a_table_at_the_scenarios_speed_not_a_default(tmp_path):
+    """Validated per node, the controller sees spindle.rpm of the scenario given to it (shared with the simulator)."""
+    n = 720
+    th = TWO_PI * np.arange(n) / n
+    d = np.angle(np.exp(1j * (th - th[300])))
+    f = write(tmp_path, rows_of(th.tolist(), (5e-6 * np.exp(-0.5 * (d / 0.02) ** 2)).tolist()))
+    scen = tmp_path / "fast.yaml"
+    scen.write_text("/**:\n  ros__parameters:\n    spindle: {rpm: 1500.0}\n    reference: {kind: table, "
+                    f"table_file: {f}}}\n    plant: {{a1: 2.5e6}}\n")
+    ctl = params.load(str(scen), node="controller")
+    assert ctl["spindle.rpm"] == 1500.0 and "plant.a1" not in ctl and "seed" not in ctl
+    with pytest.raises(ToolPathError, match="1500 rpm"):
+        build(ctl)
+    slow = params.load(str(scen), overrides={"spindle.rpm": 120.0}, node="controller")
+    assert isinstance(build(slow), TablePath)
+
+
 def test_relative_name_found_under_config(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    tp = TablePath.from_csv("toolpaths/sine20.csv")
-    assert tp.fingerprint == TablePath.from_csv(SINE20).fingerprint
+    tp = TablePath.from_csv("toolpaths/sine20.csv", LIM)
+    assert tp.fingerprint == TablePath.from_csv(SINE20, LIM).fingerprint
 
 
 def test_header_comments_and_blank_lines_ignored(tmp_path):
@@ -141,7 +166,7 @@ def test_header_comments_and_blank_lines_ignored(tmp_path):
     rows[3] += "   # an inline comment"
     rows.insert(5, "")
     rows.insert(6, "# a comment between rows")
-    tp = TablePath.from_csv(write(tmp_path, rows))
+    tp = TablePath.from_csv(write(tmp_path, rows), LIM)
     assert tp.angles.size == 16
 
 
@@ -215,7 +240,7 @@ def test_gap_too_large_across_the_wrap(tmp_path):
 
 def test_gap_at_the_limit_accepted(tmp_path):
     th = MAX_GAP * np.arange(8)                          # 8 rows exactly pi/4 apart
-    TablePath.from_csv(write(tmp_path, rows_of(th.tolist(), (1e-6 * np.sin(th)).tolist())))
+    TablePath.from_csv(write(tmp_path, rows_of(th.tolist(), (1e-6 * np.sin(th)).tolist())), LIM)
 
 
 def test_row_beyond_stroke(tmp_path):
@@ -243,12 +268,12 @@ def test_feedforward_voltage_beyond_dac(tmp_path):
     d = np.angle(np.exp(1j * (th - th[300])))
     z = 5e-6 * np.exp(-0.5 * (d / 0.02) ** 2)
     f = write(tmp_path, rows_of(th.tolist(), z.tolist()))
-    TablePath.from_csv(f, rpm=120.0)                     # fine at the paper's speed
+    TablePath.from_csv(f, lim(rpm=120.0))                # fine at the paper's speed
     exc = refused(f, rpm=1500.0)
     assert fault_line(exc) == FIRST_LINE + 300
     assert "voltage" in str(exc.value) and "DAC" in str(exc.value)
     # the margin is honoured: at 1100 rpm the bump needs ~7 V
-    TablePath.from_csv(f, rpm=1100.0, margin=0.0)
+    TablePath.from_csv(f, lim(rpm=1100.0), margin=0.0)
     refused(f, rpm=1100.0, margin=0.5)
 
 
@@ -268,26 +293,26 @@ def test_acceleration_implausible_near_resonance(tmp_path):
 
 def test_unreadable_and_empty_files(tmp_path):
     with pytest.raises(ToolPathError, match="cannot read"):
-        TablePath.from_csv(tmp_path / "missing.csv")
+        TablePath.from_csv(tmp_path / "missing.csv", LIM)
     with pytest.raises(ToolPathError, match="cannot read"):
-        TablePath.from_csv(tmp_path)                      # a directory
+        TablePath.from_csv(tmp_path, LIM)                      # a directory
     (tmp_path / "empty.csv").write_text("")
     with pytest.raises(ToolPathError, match="no data rows"):
-        TablePath.from_csv(tmp_path / "empty.csv")
+        TablePath.from_csv(tmp_path / "empty.csv", LIM)
     (tmp_path / "header.csv").write_text("# only a header\nangle_rad,z_m\n\n")
     with pytest.raises(ToolPathError, match="no data rows"):
-        TablePath.from_csv(tmp_path / "header.csv")
+        TablePath.from_csv(tmp_path / "header.csv", LIM)
     with pytest.raises(ToolPathError, match="empty"):
-        TablePath.from_csv("")
+        TablePath.from_csv("", LIM)
 
 
 def test_array_constructor_faults_use_row_numbers():
     th = (TWO_PI * np.arange(16) / 16).tolist()
     th[4] = th[3]
     with pytest.raises(ToolPathError, match=r"<arrays>, line 5"):
-        TablePath(th, [0.0] * 16)
+        TablePath(th, [0.0] * 16, LIM)
     with pytest.raises(ToolPathError):
-        TablePath(th[:10], [0.0] * 16)
+        TablePath(th[:10], [0.0] * 16, LIM)
 
 
 # --- closed loop: ILC-ASMC on the table vs on the analytic sine -------------------------
