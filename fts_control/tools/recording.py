@@ -27,7 +27,7 @@ from typing import Any, Iterable, Mapping
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from ..core.metrics import ErrorAccumulator, IterationMetrics
+from ..core.metrics import IterationMetrics
 from ..ros.topics import DIAGNOSTIC_ARRAY, NAMES, TYPES, lengths, topic_name
 from ..ros.wire import ENCAPSULATION, JointStateWire, encode
 
@@ -178,56 +178,29 @@ def record_offline(p: Mapping[str, Any], iterations: int, path: str | Path, *, n
                    ) -> list[tuple[IterationMetrics, IterationMetrics]]:
     """Run ``p['law']`` on the scenario ``p`` for ``iterations`` and record it into the bag ``path``.
 
-    The loop is :func:`fts_control.tools.experiment.run`'s (measure, control, metrics on the
-    true position, apply), so the true-position metrics are run()'s to the last digit.
-    ``max_samples`` stops early (a truncated recording).  Returns, per completed
+    The loop is the one closed loop (:class:`fts_control.core.closed_loop.ClosedLoop`, the
+    offline experiment's), so the true-position metrics are the experiment's to the last
+    digit.  ``max_samples`` stops early (a truncated recording).  Returns, per completed
     iteration, (encoder metrics, true-position metrics).
     """
-    from fts_sim.plant import FtsPlant  # noqa: WPS433 - the plant is the simulator's
+    from ..core.closed_loop import ClosedLoop
 
-    from ..core.controller import Controller
-
-    plant = FtsPlant(p)
-    ctrl = Controller(p)
-    path_eval = ctrl.path.eval
-    peak = ctrl.path.peak
-    acc, acc_enc = ErrorAccumulator(), ErrorAccumulator()
-    sp = plant.spindle
-    law, obs = ctrl.law, ctrl.observer
-    has_sigma = hasattr(law, "sigma")
-    ts = plant.ts
-    nan = math.nan
-    rev0 = sp.revolution
-    it = 1
+    loop = ClosedLoop(p)
+    ts = float(p["sample_time"])
     out: list[tuple[IterationMetrics, IterationMetrics]] = []
-    custom = {PEAK_KEY: repr(peak), SAMPLE_TIME_KEY: repr(ts), "fts_control.law": str(p["law"]),
-              "fts_control.scenario": str(p.get("scenario", ""))}
+    custom = {PEAK_KEY: repr(loop.controller.path.peak), SAMPLE_TIME_KEY: repr(ts),
+              "fts_control.law": str(p["law"]), "fts_control.scenario": str(p.get("scenario", ""))}
     with BagRecorder(path, namespace, spindle_divider, state_divider, storage=storage, omit=omit,
                      custom_data=custom) as rec:
-        sample = rec.sample
-        while it <= iterations and (max_samples is None or rec.samples < max_samples):
-            k = plant.k
-            theta, omega = sp.theta, sp.omega
-            y_true = plant.x[plant.out_index]
-            y_meas = plant.measure()
-            u = ctrl.step(y_meas, theta, omega)
-            yd = path_eval(theta)[0]
-            acc.add(y_true - yd, yd)
-            acc_enc.add(y_meas - yd, yd)
-            post = obs._post              # x_{k|k}: the filtered estimate at t_k
-            sample(k, round(k * ts * 1e9), y_meas, y_true, theta, omega, yd, u, ctrl.eta_hat,
-                   law.sigma if has_sigma else nan, ctrl.u_ilc, post[0], post[1])
-            plant.apply(u)
-            if sp.revolution != rev0:
-                rev0 = sp.revolution
-                t_ns = round(plant.k * ts * 1e9)
-                m_enc, m_true = acc_enc.result(it, peak), acc.result(it, peak)
-                rec.boundary(it, rev0, t_ns)
-                rec.metrics(m_enc, m_true, t_ns)
-                out.append((m_enc, m_true))
-                acc.reset()
-                acc_enc.reset()
-                it += 1
+        def on_sample(s, ctrl) -> None:
+            st = ctrl.state()
+            rec.sample(s.k, round(s.k * ts * 1e9), s.y_meas, s.y_true, s.theta, s.omega, s.yd, s.u,
+                       st.eta_hat, st.sigma, st.u_ilc, st.x1_hat, st.x2_hat)
+
+        for r in loop.run(iterations, on_sample, encoder_metrics=True, max_samples=max_samples):
+            rec.boundary(r.iteration, r.revolution, r.t_ns)
+            rec.metrics(r.encoder, r.true, r.t_ns)
+            out.append((r.encoder, r.true))
     return out
 
 
