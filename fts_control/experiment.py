@@ -1,4 +1,4 @@
-"""Command alias: ``python -m fts_control.experiment`` runs :mod:`fts_control.tools.experiment` (the code lives there)."""
+"""Command alias: ``python -m fts_control.experiment`` runs :mod:`fts_control.tools.experiment`."""
 import sys
 
 from fts_control.tools.experiment import main

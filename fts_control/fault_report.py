@@ -1,4 +1,4 @@
-"""Command alias: ``python -m fts_control.fault_report`` runs :mod:`fts_control.campaign.report` (the code lives there)."""
+"""Command alias: ``python -m fts_control.fault_report`` runs :mod:`fts_control.campaign.report`."""
 import sys
 
 from fts_control.campaign.report import main

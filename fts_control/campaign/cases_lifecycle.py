@@ -1,0 +1,332 @@
+"""The fault cases of the nodes' life: refused configurations at start, learned-signal files, killed and
+stalled processes.
+
+Managed start and the learned-signal files need no cell (a lone controller process is started
+and its exit code and messages are read); the others take a started, warmed-up
+:class:`~fts_control.campaign.processes.Cell`.  Each returns a list of
+:class:`~fts_control.campaign.checks.FaultResult`.
+"""
+from __future__ import annotations
+
+import math
+import re
+import signal
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from ..core import params as P
+from ..core import persistence
+from ..core.controller import Controller
+from .checks import (
+    SUPERVISOR_RECOVERS,
+    FaultResult,
+    FileWatch,
+    Window,
+    learned,
+    rms_after,
+    state,
+    sup_check,
+    tail,
+    unlearned_rms,
+)
+from .harness import dval
+from .processes import ROOT, Cell, isolated_env, start_controller
+
+NO_ANNOUNCEMENT = "learning stopped while no boundary was announced"
+SUPERVISOR_RESTART = "learning resumes once the restarted supervisor announces boundaries"
+
+
+# -- managed start ------------------------------------------------------------------------------------------
+def bad_toolpath_file(path: Path, line: int = 12) -> tuple[Path, int]:
+    """config/toolpaths/sine20.csv with one broken row; (the file, that row's 1-based line)."""
+    lines = (ROOT / "config" / "toolpaths" / "sine20.csv").read_text().splitlines()
+    lines[line - 1] = "0.0959931,not-a-number"
+    path.write_text("\n".join(lines) + "\n")
+    return path, line
+
+
+MALFORMED_YAML = "/**:\n  ros__parameters:\n    smc:\n      k_n: [1500.0\n    law: ilc_asmc\n"
+
+
+def start_cases(wd: Path) -> list[tuple[str, list[str], list[str], str]]:
+    """(name, extra arguments, words the message must hold, check name)."""
+    yaml_file = wd / "malformed.yaml"
+    yaml_file.write_text(MALFORMED_YAML)
+    csv, line = bad_toolpath_file(wd / "broken_path.csv")
+    slew = P.SPEC_BY_NAME["safety.slew_rate"]
+    return [
+        ("start: out-of-range parameter (safety.slew_rate := -1)", ["-p", "safety.slew_rate:=-1.0"],
+         ["safety.slew_rate", "allowed", slew.range_text()], "exit code 2, message names the parameter and range"),
+        ("start: malformed YAML parameter file", ["--params-file", str(yaml_file)], [str(yaml_file), "line "],
+         "malformed YAML: exit code 2, a message naming the file and line, no traceback"),
+        ("start: bad tool-path CSV (reference.kind table)",
+         ["-p", "reference.kind:=table", "-p", f"reference.table_file:={csv}"], [str(csv), f"line {line}"],
+         "exit code 2, message names the file and line"),
+    ]
+
+
+def fault_managed_start(env: dict | None = None, only: int | None = None) -> list[FaultResult]:
+    """Out-of-range parameter, malformed YAML, bad tool-path CSV: refused at configure, exit code 2."""
+    env = env if env is not None else isolated_env()
+    out = []
+    with tempfile.TemporaryDirectory(prefix="fts_start_") as wd:
+        cases = start_cases(Path(wd))
+        if only is not None:
+            cases = [cases[only]]
+        t0 = time.monotonic()
+        procs = []
+        for i, (name, extra, needles, check) in enumerate(cases):
+            log = Path(wd) / f"controller.{i}.log"
+            procs.append((name, start_controller(env, extra, log), log, needles, check))
+        for name, p, log, needles, check in procs:
+            r = FaultResult(name)
+            try:
+                p.wait(timeout=40)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            text = log.read_text(errors="replace")
+            missing = [n for n in needles if n not in text]
+            r.check(check, p.returncode == 2 and not missing and "Traceback" not in text,
+                    f"exit code {p.returncode}, missing {missing}" + (", traceback" if "Traceback" in text else ""))
+            lines = [ln for ln in text.splitlines() if ln.strip()]
+            msg = next((ln for ln in reversed(lines) if ln.startswith("controller:")), lines[-1] if lines else "")
+            r.kept.update(exit_code=p.returncode, message=msg[:400])
+            r.seconds = time.monotonic() - t0
+            r.details = f"exit {p.returncode}: {msg[:110]}"
+            out.append(r.finish())
+    return out
+
+
+# -- learned-signal files ------------------------------------------------------------------------------------
+def nominal_params(**overrides: Any) -> dict:
+    """The parameters of the campaign's controller (nominal scenario, ILC-ASMC) with ``overrides``."""
+    return P.load("nominal", overrides={"law": "ilc_asmc", **overrides})
+
+
+def _fingerprint() -> dict:
+    p = nominal_params()
+    return persistence.fingerprint(p, Controller(p).path.fingerprint)
+
+
+def corrupt_learned_file(path: Path) -> bytes:
+    """A learned-signal file of this configuration with one payload byte flipped (checksum mismatch)."""
+    n = nominal_params()["samples_per_iteration"]
+    data = bytearray(persistence.encode([1e-3 * math.sin(k / 100) for k in range(n)], 3.0, 7, _fingerprint()))
+    data[-100] ^= 0x40
+    path.write_bytes(bytes(data))
+    return bytes(data)
+
+
+def mismatched_learned_file(path: Path) -> bytes:
+    """A sound file learned under another configuration (law asmc, samples_per_iteration 4000)."""
+    p = nominal_params(law="asmc", samples_per_iteration=4000)
+    data = persistence.encode([0.0] * 4000, 3.0, 5, persistence.fingerprint(p, "sine"))
+    path.write_bytes(data)
+    return data
+
+
+def quarantined(path: str | Path) -> list[Path]:
+    path = Path(path)
+    return sorted(path.parent.glob(path.name + ".rejected-*"))
+
+
+def check_refused_file(r: FaultResult, path: str | Path, original: bytes, log: str, word: str) -> None:
+    """Refused with a clear message, kept aside byte-identical, the original name not holding it any more."""
+    q = quarantined(path)
+    r.check("refused with a clear message", "learned-signal file refused" in log and word in log, tail(log, 200))
+    r.check("kept aside byte-identical", len(q) == 1 and q[0].read_bytes() == original, f"{[x.name for x in q]}")
+    r.check("not overwritten", not Path(path).exists() or Path(path).read_bytes() != original)
+    m = re.search(r"learned-signal file refused \(([^)]*)\)", log)
+    r.kept.update(kept_as=q[0].name if q else None, message=m.group(1)[:200] if m else None)
+    r.details = f"refused ({(m.group(1) if m else '?')[-60:]}), kept as {q[0].name if q else None}"
+
+
+def fault_mismatched_learned_file(env: dict | None = None, timeout: float = 30.0) -> list[FaultResult]:
+    """A learned-signal file of another configuration at start: refused with a message, kept; starts fresh."""
+    env = env if env is not None else isolated_env()
+    r = FaultResult("start: learned-signal file of another configuration")
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="fts_learned_") as wd:
+        path = Path(wd) / "learned.bin"
+        log = Path(wd) / "controller.log"
+        original = mismatched_learned_file(path)
+        p = start_controller(env, ["-p", f"persistence.path:={path}"], log)
+        # the event: the controller has refused the file and gone on to activate (it logs "active")
+        t_end = time.monotonic() + timeout
+        while (time.monotonic() < t_end and p.poll() is None
+               and not (quarantined(path) and "active: output on" in log.read_text(errors="replace"))):
+            time.sleep(0.05)
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        check_refused_file(r, path, original, log.read_text(errors="replace"), "another configuration")
+        r.check("starts fresh and runs (exit 0 on SIGINT)", p.returncode == 0, f"exit {p.returncode}")
+    r.seconds = time.monotonic() - t0
+    return [r.finish()]
+
+
+# -- processes killed and stalled -----------------------------------------------------------------------------
+def fault_killed_controller(cell: Cell, down_samples: int = 20) -> list[FaultResult]:
+    """SIGKILL the controller just after a save, restart it: it resumes from the file; the file is never corrupt.
+
+    It stays down until the simulator re-published its unanswered sample ``down_samples`` times.
+    """
+    h = cell.h
+    r = FaultResult("killed controller (SIGKILL mid-run, restart, persistence)")
+    t0 = time.monotonic()
+    path = cell.persistence_path
+    if not path:
+        raise ValueError("fault_killed_controller needs a cell with persistence_path")
+    fw = FileWatch(h, path)
+    h.run_until(lambda: fw.state is not None, h.revs(2))
+    r.check("learned signal saved before the kill", fw.state is not None)
+    w = Window(cell)
+    killed: dict[str, Any] = {}
+    it0 = fw.state.iterations if fw.state else -1
+
+    def kill_on_save(st: persistence.LearnedState) -> None:
+        if not killed and st.iterations > it0:
+            h.mon.restart_pending = True
+            killed["code"] = cell.ctl.kill9()         # right after a boundary's save: nothing learned is unsaved
+            killed["iterations"] = st.iterations
+            killed["data"] = fw.data
+    fw.on_change = kill_on_save
+    h.run_until(lambda: bool(killed), h.revs(2))
+    fw.on_change = None
+    before = killed.get("iterations", -1)
+    sup_check(cell, r, "controller killed (SIGKILL) mid-run", killed.get("code") == -signal.SIGKILL,
+              f"{killed.get('code')}" if killed else f"no new save in {h.revs(2):.0f} s (learning stopped?)")
+    if not killed:
+        fw.close()
+        w.output_checks(r)
+        r.seconds = time.monotonic() - t0
+        return [r.finish()]
+    learned_diag = learned(h.last_diag())
+    r.check("the file holds all that was learned", 0 <= learned_diag <= before,
+            f"diagnostics {learned_diag}, file {before}")
+    h.run_samples(down_samples, timeout=down_samples * cell.params["resend_timeout"] * 4 + 5.0)
+    try:
+        st = persistence.load(path, _fingerprint())
+        intact = st.iterations == before and Path(path).read_bytes() == killed.get("data")
+    except (persistence.PersistenceError, OSError) as exc:
+        intact = False
+        r.notes["file intact after the kill"] = str(exc)
+    r.check("file intact after the kill (loads, unchanged)", intact)
+    cell.restart_controller()
+    d1 = h.diag(timeout=6.0, pred=lambda d: bool(d.get("persistence")) or dval(d, "samples") > 0)
+    note = (d1 or {}).get("persistence", "")
+    m = re.search(r"resumed (\d+) learned iterations", note)
+    loaded = int(m.group(1)) if m else 0
+    r.iterations_lost = before - loaded if before >= 0 else None
+    r.check("restarted controller resumed from the last saved iteration", loaded == before > 0,
+            f"saved {before}, loaded {loaded}: {note!r}")
+    r.check("learned_iterations continues from it", learned(d1) >= before, f"{learned(d1)}")
+    t_restart = time.monotonic()
+    rms = rms_after(h, t_restart, skip=1, take=1)
+    h.run_until(lambda: fw.state is not None and fw.state.iterations > before, h.revs(2))
+    sup_check(cell, r, "saving resumes after the restart", fw.state is not None and fw.state.iterations > before,
+              f"{fw.state.iterations if fw.state else None}")
+    first = unlearned_rms(h)
+    sup_check(cell, r, "the next iterations track with the kept learned signal", bool(rms) and rms[0] < 0.5 * first,
+              f"e_rms {rms} nm after the restart vs {first:.1f} nm unlearned")
+    fw.close()
+    r.check("file loadable at every check", fw.corrupt == 0 and fw.checks > 10,
+            f"{fw.corrupt} corrupt of {fw.checks}: {fw.errors}")
+    step = h.mon.restart_steps[-1] if h.mon.restart_steps else None
+    r.kept.update(saved_iterations_at_kill=before, loaded_at_restart=loaded, file_checks=fw.checks,
+                  file_corrupt=fw.corrupt, e_rms_after_restart_nm=[round(x, 2) for x in rms],
+                  unlearned_e_rms_nm=round(first, 2),
+                  first_step_of_restarted_controller_V=round(step, 4) if step is not None else None)
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = (f"killed after save of iteration {before}, restart loaded {loaded} (lost {r.iterations_lost}); "
+                 f"file loadable at all {fw.checks} checks; e_rms after restart {[round(x, 1) for x in rms]} nm "
+                 f"(unlearned {first:.0f})")
+    return [r.finish()]
+
+
+def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: int = 2) -> list[FaultResult]:
+    """SIGSTOP the supervisor (>= stall_s and >= min_boundaries spindle indexes), then SIGCONT."""
+    h = cell.h
+    r = FaultResult(f"stalled supervisor (SIGSTOP >= {stall_s:.0f} s and {min_boundaries} indexes, SIGCONT)")
+    t0 = time.monotonic()
+    sup = cell["supervisor"]
+    rev_s = h.rev_s
+    n_m = len(h.mon.metrics)
+    h.run_until(lambda: len(h.mon.metrics) > n_m, h.revs(1))     # just after an index (and its announcement)
+    w = Window(cell)
+    n_out0 = len(h.mon.u)
+    sup.signal(signal.SIGSTOP)
+    t_stop = time.monotonic()
+    learned0 = learned(h.diag())             # fresh: includes the index just passed
+    rev0 = h.relay.revolutions
+    # the stall is a wall-clock time and a count of indexes: both are the fault
+    h.run_until(lambda: time.monotonic() - t_stop >= stall_s and h.relay.revolutions >= rev0 + min_boundaries,
+                stall_s + h.revs(min_boundaries))
+    d1 = h.diag()
+    learned_stall = learned(d1)
+    revs = h.relay.revolutions - rev0
+    sup.signal(signal.SIGCONT)
+    t_cont = time.monotonic()
+    r.check("controller kept controlling during the stall", len(h.mon.u) - n_out0 > 1000,
+            f"{len(h.mon.u) - n_out0} outputs")
+    # the announcement made before the stall arms one more boundary
+    r.check(NO_ANNOUNCEMENT, learned_stall - learned0 <= 1, f"learned {learned0} -> {learned_stall} in {revs} indexes")
+    h.run_until(lambda: len(h.metrics_after(t_cont)) >= 1 and learned(h.last_diag()) > learned_stall,
+                2.5 * rev_s * 1.5 + 4.0)
+    d2 = h.last_diag()
+    r.check(SUPERVISOR_RECOVERS, len(h.metrics_after(t_cont)) >= 1 and learned(d2) > learned_stall,
+            f"{len(h.metrics_after(t_cont))} metrics after SIGCONT, learned {learned_stall} -> {learned(d2)}")
+    r.check("no fault latched", state(d2) == "OK", f"{state(d2)}")
+    r.kept.update(stalled_s=round(t_cont - t_stop, 2), indexes_while_stalled=revs, learned_before=learned0,
+                  learned_during_stall=learned_stall, learned_after=learned(d2))
+    w.output_checks(r, ("controller", "simulator", "supervisor"))
+    r.seconds = time.monotonic() - t0
+    r.details = (f"stopped {t_cont - t_stop:.1f} s ({revs} indexes): learned {learned0} -> {learned_stall} "
+                 f"(stalled) -> {learned(d2)} (after SIGCONT)")
+    return [r.finish()]
+
+
+def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultResult]:
+    """SIGKILL the supervisor, run without it, restart it: learning stops, then resumes."""
+    h = cell.h
+    r = FaultResult("killed supervisor (SIGKILL, restart)")
+    t0 = time.monotonic()
+    sup = cell["supervisor"]
+    n_m = len(h.mon.metrics)
+    h.run_until(lambda: len(h.mon.metrics) > n_m, h.revs(1))     # just after an index (and its announcement)
+    w = Window(cell)
+    n_out0 = len(h.mon.u)
+    code = sup.kill9()
+    learned0 = learned(h.diag())             # fresh: includes the index just passed
+    r.check("supervisor killed", code == -signal.SIGKILL, f"exit {code}")
+    h.wait_revolutions(down_boundaries)
+    d1 = h.diag()
+    learned_down = learned(d1)
+    r.check("controller kept controlling without the supervisor", len(h.mon.u) - n_out0 > 1000)
+    r.check(NO_ANNOUNCEMENT, learned_down - learned0 <= 1, f"{learned0} -> {learned_down} without the supervisor")
+    t_restart = time.monotonic()
+    sup.start()
+    # the new supervisor announces iteration 0 at start, then 1, 2 at the next indexes: by its second
+    # metrics, the controller must have learned again
+    h.run_until(lambda: len(h.metrics_after(t_restart)) >= 2, h.revs(2, margin=8.0))
+    h.run_until(lambda: learned(h.last_diag()) > learned_down, 3.0)
+    d2 = h.last_diag()
+    r.check("metrics continue after the restart", len(h.metrics_after(t_restart)) >= 1)
+    r.check(SUPERVISOR_RESTART, learned(d2) > learned_down,
+            f"learned {learned_down} -> {learned(d2)} by the new supervisor's 2nd iteration "
+            "(it counts from iteration 0 again)")
+    r.check("no fault latched", state(d2) == "OK")
+    r.kept.update(learned_before=learned0, learned_without_supervisor=learned_down, learned_after=learned(d2),
+                  metrics_after_restart=len(h.metrics_after(t_restart)))
+    w.output_checks(r, ("controller", "simulator", "supervisor"))
+    r.seconds = time.monotonic() - t0
+    r.details = f"learned {learned0} -> {learned_down} (no supervisor) -> {learned(d2)} (restarted)"
+    return [r.finish()]
