@@ -1,1 +1,4 @@
-"""fts_control: ILC-ASMC precision control of a piezo fast tool servo (core without rclpy; ROS 2 shells in *_node.py, cell.py)."""
+"""fts_control: ILC-ASMC precision control of a piezo fast tool servo.
+
+Layers: ``core`` (no rclpy), ``ros`` (the nodes), ``tools``, ``bench``, ``campaign`` (see the README's Layout).
+"""

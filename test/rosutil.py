@@ -78,6 +78,7 @@ class Probe:
     def metrics(self, namespace: str) -> dict:
         """Subscribe to a cell's metrics topic; returns the dict it fills: iteration -> named fields."""
         from sensor_msgs.msg import JointState
+
         from fts_control.ros import qos
         got: dict = {}
         self.node.create_subscription(JointState, f"/{namespace}/metrics",

@@ -252,45 +252,48 @@ def fault_killed_controller(cell: Cell, down_samples: int = 20) -> list[FaultRes
     return [r.finish()]
 
 
-def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0, min_boundaries: int = 2) -> list[FaultResult]:
-    """SIGSTOP the supervisor (>= stall_s and >= min_boundaries spindle indexes), then SIGCONT."""
+def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0) -> list[FaultResult]:
+    """SIGSTOP the supervisor for ``stall_s``, then SIGCONT.
+
+    In lockstep the supervisor is an acknowledger (``progress`` topic): the simulator runs at
+    most ``lockstep.ack_window`` samples ahead of it, so a stalled supervisor holds the cell
+    (its view stays complete, nothing is lost) and the cell goes on when it resumes.
+    """
     h = cell.h
-    r = FaultResult(f"stalled supervisor (SIGSTOP >= {stall_s:.0f} s and {min_boundaries} indexes, SIGCONT)")
+    r = FaultResult(f"stalled supervisor (SIGSTOP {stall_s:.0f} s, SIGCONT): the cell holds, nothing lost")
     t0 = time.monotonic()
     sup = cell["supervisor"]
-    rev_s = h.rev_s
+    window = int(cell.params["lockstep.ack_window"]) + int(cell.params["lockstep.ack_every"])
     n_m = len(h.mon.metrics)
     h.run_until(lambda: len(h.mon.metrics) > n_m, h.revs(1))     # just after an index (and its announcement)
     w = Window(cell)
-    n_out0 = len(h.mon.u)
     sup.signal(signal.SIGSTOP)
     t_stop = time.monotonic()
-    learned0 = learned(h.diag())             # fresh: includes the index just passed
-    rev0 = h.relay.revolutions
-    # the stall is a wall-clock time and a count of indexes: both are the fault
-    h.run_until(lambda: time.monotonic() - t_stop >= stall_s and h.relay.revolutions >= rev0 + min_boundaries,
-                stall_s + h.revs(min_boundaries))
+    rec0 = h.relay.received
+    h.run_until(lambda: time.monotonic() - t_stop >= stall_s, stall_s + 1.0)
+    ran = h.relay.received - rec0
     d1 = h.diag()
-    learned_stall = learned(d1)
-    revs = h.relay.revolutions - rev0
     sup.signal(signal.SIGCONT)
     t_cont = time.monotonic()
-    r.check("controller kept controlling during the stall", len(h.mon.u) - n_out0 > 1000,
-            f"{len(h.mon.u) - n_out0} outputs")
-    # the announcement made before the stall arms one more boundary
-    r.check(NO_ANNOUNCEMENT, learned_stall - learned0 <= 1, f"learned {learned0} -> {learned_stall} in {revs} indexes")
-    h.run_until(lambda: len(h.metrics_after(t_cont)) >= 1 and learned(h.last_diag()) > learned_stall,
-                2.5 * rev_s * 1.5 + 4.0)
+    r.check("cell held within the credit window while the supervisor was stopped", ran <= window + 50,
+            f"{ran} samples during the stall (window {window})")
+    r.check("no fault latched during the stall", state(d1) in ("OK", "WAITING"), f"{state(d1)}")
+    learned_stall = learned(d1)
+    h.run_until(lambda: len(h.metrics_after(t_cont)) >= 2 and learned(h.last_diag()) > learned_stall,
+                h.revs(3, margin=8.0))
     d2 = h.last_diag()
-    r.check(SUPERVISOR_RECOVERS, len(h.metrics_after(t_cont)) >= 1 and learned(d2) > learned_stall,
-            f"{len(h.metrics_after(t_cont))} metrics after SIGCONT, learned {learned_stall} -> {learned(d2)}")
+    after = h.metrics_after(t_cont)
+    full = [m for m in after if m.get("samples", 0) >= int(cell.params["samples_per_iteration"]) - 1]
+    r.check(SUPERVISOR_RECOVERS, len(after) >= 2 and learned(d2) > learned_stall,
+            f"{len(after)} metrics after SIGCONT, learned {learned_stall} -> {learned(d2)}")
+    r.check("no sample lost by the supervisor", len(full) == len(after),
+            f"samples per iteration after SIGCONT: {[int(m.get('samples', 0)) for m in after]}")
     r.check("no fault latched", state(d2) == "OK", f"{state(d2)}")
-    r.kept.update(stalled_s=round(t_cont - t_stop, 2), indexes_while_stalled=revs, learned_before=learned0,
-                  learned_during_stall=learned_stall, learned_after=learned(d2))
+    r.kept.update(stalled_s=round(t_cont - t_stop, 2), samples_while_stalled=ran, learned_after=learned(d2))
     w.output_checks(r, ("controller", "simulator", "supervisor"))
     r.seconds = time.monotonic() - t0
-    r.details = (f"stopped {t_cont - t_stop:.1f} s ({revs} indexes): learned {learned0} -> {learned_stall} "
-                 f"(stalled) -> {learned(d2)} (after SIGCONT)")
+    r.details = (f"stopped {t_cont - t_stop:.1f} s: {ran} samples ran (window {window}), then "
+                 f"learned {learned_stall} -> {learned(d2)} after SIGCONT")
     return [r.finish()]
 
 
@@ -307,7 +310,11 @@ def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultR
     code = sup.kill9()
     learned0 = learned(h.diag())             # fresh: includes the index just passed
     r.check("supervisor killed", code == -signal.SIGKILL, f"exit {code}")
-    h.wait_revolutions(down_boundaries)
+    t_kill = time.monotonic()
+    # in lockstep the cell holds until DDS drops the dead participant (its progress publisher leaves the
+    # graph: Fast DDS's lease, up to ~20 s), then runs on without the acknowledger
+    h.wait_revolutions(down_boundaries, timeout=h.revs(down_boundaries) + 45.0)
+    r.kept.update(held_s=round(time.monotonic() - t_kill - down_boundaries * h.rev_s, 1))
     d1 = h.diag()
     learned_down = learned(d1)
     r.check("controller kept controlling without the supervisor", len(h.mon.u) - n_out0 > 1000)

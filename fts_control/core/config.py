@@ -111,6 +111,14 @@ class IlcGains(View):
 
 
 @dataclass(frozen=True)
+class ReentryConfig(View):
+    """Bumpless re-entry (:mod:`fts_control.core.reentry`) and the ILC's authority check."""
+
+    blend_time: float = _p("reentry.blend_time")
+    ilc_max_authority: float = _p("ilc.max_authority")
+
+
+@dataclass(frozen=True)
 class ObserverConfig(View):
     delay_samples: int = _p("delay_comp_samples")
     accel_noise: float = _p("observer.accel_noise")
@@ -141,6 +149,12 @@ class SafetyLimits(View):
     spindle_stop_time: float = _p("safety.spindle_stop_time")
     y_max: float = _p("safety.y_max")
     omega_max: float = _p("safety.omega_max")
+    stamp_window: float = _p("safety.stamp_window")
+    stamp_follow: int = _p("safety.stamp_follow")
+    following_error_max: float = _p("safety.following_error_max")
+    saturation_fraction: float = _p("safety.saturation_fraction")
+    saturation_window: int = _p("safety.saturation_window")
+    liveness_timeout: float = _p("safety.liveness_timeout")
 
 
 @dataclass(frozen=True)
@@ -161,6 +175,7 @@ class ReferenceConfig(View):
     harmonic_amplitudes: tuple[float, ...] = _p("reference.harmonic_amplitudes")
     harmonic_phases: tuple[float, ...] = _p("reference.harmonic_phases")
     table_file: str = _p("reference.table_file")
+    table_dirs: str = _p("reference.table_dirs")
     stroke: float = _p("reference.stroke")
 
 

@@ -17,7 +17,13 @@ paper's continuous-time equations:
 * **the output stage** (:mod:`fts_control.core.output_stage`): clamp to
   [u_min, u_max] and slew limit; its verdict decides, by the anti-windup strategy,
   whether the law's integrators and eta_hat stand still in the next sample and
-  whether the sample's error is recorded for learning.
+  whether the sample's error is recorded for learning;
+* **bumpless re-entry** (:mod:`fts_control.core.reentry`): on a limited sample and at the
+  first sample after an open-loop interval (:meth:`Controller.reenter`: a gap, a reset, a
+  reactivation, a live change of gains or limits) the law's reference is re-based on the
+  measured state, z(theta) + r(t), so that the law asks for the output actually held and is
+  then led back to z(theta) over ``reentry.blend_time``: the output stage never holds state
+  the law does not know about (issue 9's limit cycle).  A no-op while nothing limits.
 
 The iteration boundary is the spindle's index (theta wrapping from 2 pi to 0):
 it is sample-exact here, in the offline experiment and behind the node alike.
@@ -32,10 +38,11 @@ import math
 from typing import Any, Mapping, NamedTuple, Sequence
 
 from . import laws, reference
-from .config import ControllerConfig, IlcGains, ModelConfig, ObserverConfig, OutputLimits
+from .config import ControllerConfig, IlcGains, ModelConfig, ObserverConfig, OutputLimits, ReentryConfig
 from .ilc import IlcMemory
 from .observer import DelayPredictor
-from .output_stage import NOT_LIMITED, OutputStage
+from .output_stage import CLAMP, NOT_LIMITED, SLEW, OutputStage
+from .reentry import LIMIT, REENTRY, ReentryBlend, rebase
 
 PI = math.pi
 NAN = math.nan
@@ -70,6 +77,7 @@ class Controller:
         self.law = laws.build(cfg.law, p)
         model = ModelConfig.from_params(p).model
         self.inv_b = 1.0 / model.b
+        self.b = model.b
         self.path = reference.build(p)
         self.ilc: IlcMemory | None = None
         if cfg.law == "ilc_asmc":
@@ -77,6 +85,15 @@ class Controller:
         self.observer = DelayPredictor(model, ts, ObserverConfig.from_params(p))
         self.output = OutputStage(OutputLimits.from_params(p), ts)
         self._preview_ts = cfg.preview_samples * ts
+        rc = ReentryConfig.from_params(p)
+        self.reentry_enabled = rc.blend_time > 0.0          # reentry.blend_time 0: off (the old behaviour)
+        self.blend = ReentryBlend(ts, rc.blend_time if rc.blend_time > 0.0 else ts)
+        self.ilc_max_authority = float(rc.ilc_max_authority)
+        self.reentries = 0          # re-entries after an open-loop interval
+        self.rebases = 0            # re-bases on a limited sample
+        self.refused_updates = 0    # ILC updates refused by ilc.max_authority
+        self._reenter_u: float | None = None
+        self._tainted = False       # this iteration had a re-entry or a limited sample: not learned from
         self.learning = True        # ILC updates at boundaries, eta_hat adapts
         self.require_arming = False
         self._armed = 0
@@ -109,7 +126,29 @@ class Controller:
         self.limited = NOT_LIMITED
         self.yd = 0.0
         self.e = 0.0
+        self.e_follow = 0.0         # m, y - (z(theta) + r) while a re-entry blend runs, else = e
         self.u_ilc = 0.0
+        self.blend.cancel()
+        self._reenter_u = None
+
+    def reenter(self, u_out: float, missed: int = 0) -> None:
+        """An open-loop interval ends: the output was ``u_out`` (held, ramped) for ``missed`` samples unseen.
+
+        The observer is coasted through the missed samples with the held output
+        (:meth:`DelayPredictor.coast`), and the next :meth:`step` re-bases the law's reference
+        (:func:`fts_control.core.reentry.rebase`) so that the law re-enters from the measured
+        state asking for ``u_out``.  No-op with ``reentry.blend_time`` 0.
+        """
+        if not self.reentry_enabled:
+            return
+        if missed > 0:
+            self.observer.coast(missed, u_out)
+        self._reenter_u = float(u_out)
+
+    def _rebase(self, u_out: float, x1: float, x2: float, yd: float, vd: float, ad: float, u_ilc: float,
+                kind: str) -> None:
+        self.blend.start(*rebase(self.law, self.b, u_out, x1, x2, yd, vd, ad, u_ilc), kind)
+        self._tainted = True
 
     def restart(self) -> None:
         """After a fault: the feedback state restarts and the partial iteration is not learned from.
@@ -168,6 +207,8 @@ class Controller:
         self.law.set_gains(law_gains)
         if self.ilc is not None:
             self.ilc.set_gains(ilc_gains)
+        if self.observer.started:
+            self.reenter(self.output.u)     # the law re-enters bumplessly under its new gains and limits
 
     def state(self) -> ControllerState:
         """The snapshot after the last sample."""
@@ -205,7 +246,16 @@ class Controller:
         allowed = self.learning and (not self.require_arming or self._armed > 0)
         if self.require_arming and self._armed > 0:
             self._armed -= 1
-        learned = allowed and ilc.update()
+        tainted, self._tainted = self._tainted, False
+        learned = False
+        if allowed and not tainted:       # an iteration with a re-entry or a limited sample: not learned from
+            cap = self.ilc_max_authority
+            old = (ilc.u, ilc.iterations) if cap > 0.0 else None
+            learned = ilc.update()
+            if learned and old is not None and max(map(abs, ilc.u)) * self.inv_b > cap:
+                ilc.load(old[0], old[1])    # a learned signal needing > ilc.max_authority V: refused
+                self.refused_updates += 1
+                learned = False
         if learned:
             self.learned += 1
         else:
@@ -219,18 +269,31 @@ class Controller:
         x1, x2 = self.observer.update(y)
         path_eval = self.path.eval
         z, dz, ddz = path_eval(theta + omega * self._preview_ts)
-        u = self.law.step(x1, x2, z, dz * omega, ddz * omega * omega, self._hold)
+        vd, ad = dz * omega, ddz * omega * omega
+        ilc = self.ilc
+        if theta < self._theta_prev - PI:
+            self.boundary()             # before the re-base: it must use this iteration's learned signal
+        self._theta_prev = theta
+        j = ilc.bin(theta) if ilc is not None else -1
+        ui = ilc.u[j] if ilc is not None else 0.0
+        if self._reenter_u is not None:  # first sample after an open-loop interval: re-base (reentry.py)
+            self._rebase(self._reenter_u, x1, x2, z, vd, ad, ui, REENTRY)
+            self._reenter_u = None
+            self.reentries += 1
+        blend = self.blend
+        blending = blend.active
+        if blending:                    # the law tracks z + r: eq. (5)-(8) with the re-based reference
+            r, dr, ddr = blend.eval(self._preview_ts)
+            u = self.law.step(x1, x2, z + r, vd + dr, ad + ddr, self._hold)
+        else:
+            u = self.law.step(x1, x2, z, vd, ad, self._hold)
         yd = path_eval(theta)[0]
         e = y - yd
         self.e = e
         self.yd = yd
-        ilc = self.ilc
-        if theta < self._theta_prev - PI:
-            self.boundary()
-        self._theta_prev = theta
+        # the following error: against z + r while a blend started by an open-loop interval runs
+        self.e_follow = e - blend.eval(0.0)[0] if blending and blend.kind is REENTRY else e
         if ilc is not None:
-            j = ilc.bin(theta)
-            ui = ilc.u[j]
             self.u_ilc = ui
             u += ui * self.inv_b
         self.u_request = u
@@ -239,8 +302,12 @@ class Controller:
         self.limited = why
         # anti-windup: the stage's strategy says whether integrators stand still after this verdict
         self._hold = hold = out.holds[why]
-        if ilc is not None and not hold:
+        if (why is CLAMP or why is SLEW) and self.reentry_enabled:
+            self._rebase(u, x1, x2, z, vd, ad, ui, LIMIT)   # back-calculation of the limiter into the reference
+            self.rebases += 1
+        elif ilc is not None and not hold and not blending:
             ilc.record(j, e)            # a held sample's error is the limiter's, not the law's: not learned
+        blend.advance()
         self.u = u
         self.observer.commit(u)
         return u

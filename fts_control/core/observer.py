@@ -109,6 +109,27 @@ class DelayPredictor:
                       phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u,
                       x2]
 
+    def coast(self, n: int, u: float) -> None:
+        """n samples without a measurement while the DAC held ``u``: advance the prior open-loop.
+
+        The model of eq. (4) (the same ZOH as :meth:`commit`) is run through the open-loop interval
+        with the commands known to have acted (those still in flight, then ``u``), so the law
+        re-enters (:mod:`fts_control.core.reentry`) from a current estimate, not a stale one.
+        """
+        if n <= 0 or not self.started:
+            return
+        phi, g = self._phi, self._gam
+        x0, x1, x2 = self.x
+        sent, delay = self._sent, self.delay
+        for _ in range(int(n)):
+            ua = sent[0] if delay else u
+            x0, x1 = (phi[0][0] * x0 + phi[0][1] * x1 + phi[0][2] * x2 + g[0] * ua,
+                      phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * ua)
+            if delay:
+                sent.append(u)
+                sent.popleft()
+        self.x = [x0, x1, x2]
+
     @property
     def estimate(self) -> tuple[float, float, float]:
         """The filtered estimate x_{k|k} = (y, y', d) at the last sample: m, m/s, m/s^2."""

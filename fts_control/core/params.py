@@ -19,9 +19,10 @@ Each node declares and validates only its own parameters and those it shares
 files given to *it*.  Shared: ``scenario``, ``sample_time``, ``spindle.rpm`` and
 ``reference.cycles_per_rev`` by all three (the simulator turns the spindle and cuts at
 the tool-path frequency; controller and supervisor check a table tool path at the
-scenario's speed); the rest of ``reference.*``, ``model.*``, ``u_min``, ``u_max`` and
-``max_extrapolation`` by controller and supervisor (the supervisor measures against
-the same path and accepts a new one only as the controller would).  Offline,
+scenario's speed); the rest of ``reference.*``, ``model.*``, ``u_min``, ``u_max``,
+``max_extrapolation`` and ``safety.stamp_window`` / ``safety.stamp_follow`` by controller and
+supervisor (the supervisor measures against the same path and accepts a new one only as the
+controller would, and judges the encoder's and the phase's stamps alike).  Offline,
 :func:`load` without ``node`` gives every node's values: the experiment runs them all.
 """
 from __future__ import annotations
@@ -155,7 +156,12 @@ SPECS: tuple[Spec, ...] = (
     _s("reference.harmonic_orders", [20.0], "harmonics kind: orders (per revolution)", 0.0, 1000.0, node=CS),
     _s("reference.harmonic_amplitudes", [20e-6], "harmonics kind: amplitudes in m", 0.0, 50e-6, node=CS),
     _s("reference.harmonic_phases", [0.0], "harmonics kind: phases in rad", -2 * math.pi, 2 * math.pi, node=CS),
-    _s("reference.table_file", "", "table kind: CSV file of (angle rad, z m) rows", node=CS),
+    _s("reference.table_file", "", "table kind: CSV file of (angle rad, z m) rows, found in reference.table_dirs",
+       node=CS),
+    _s("reference.table_dirs", "{config}/toolpaths" + os.pathsep + "toolpaths", "table kind: the only "
+       f"directories a table is read from, '{os.pathsep}'-separated ({{config}}: the package's config "
+       "directory; a relative entry is taken from the node's working directory); a file outside them, "
+       "also through a symbolic link, is refused", node=CS),
     _s("reference.stroke", 50e-6, "FTS stroke: |z| allowed in m", 1e-6, 1e-3, node=CS),
     # --- controller ---------------------------------------------------------
     _s("law", "ilc_asmc", "control law", choices=LAWS, node="controller"),
@@ -172,8 +178,8 @@ SPECS: tuple[Spec, ...] = (
        "(higher = faster, noisier velocity)", 1e-6, 1e6, node="controller"),
     _s("observer.dist_noise", 200.0, "state predictor: drift rate of the disturbance state, m/s^3",
        1e-6, 1e9, node="controller"),
-    _s("u_min", -10.0, "output clamp, lower, V (DAC range)", -10.0, 0.0, node=CS, live=True),
-    _s("u_max", 10.0, "output clamp, upper, V (DAC range)", 0.0, 10.0, node=CS, live=True),
+    _s("u_min", -10.0, "output clamp, lower, V (DAC range); not live: a safety limit", -10.0, 0.0, node=CS),
+    _s("u_max", 10.0, "output clamp, upper, V (DAC range); not live: a safety limit", 0.0, 10.0, node=CS),
     _s("anti_windup", AntiWindup.CONDITIONAL_INTEGRATION.value, "what the integrators (surface and PID "
        "integral, eta_hat, the ILC trace) do while the output stage limits, control_toolbox's names: "
        "conditional_integration (stand still) or none (go on)", choices=tuple(a.value for a in AntiWindup),
@@ -209,6 +215,12 @@ SPECS: tuple[Spec, ...] = (
     _s("ilc.q_order", 2, "order of the Butterworth magnitude of the Q-filter", 1, 8, node="controller", live=True),
     _s("ilc.lead_samples", 3, "phase lead: the learning signal is advanced by this many samples", 0, 100,
        node="controller", live=True),
+    _s("ilc.max_authority", 5.0, "an ILC update whose learned signal needs more than this, max |u_ILC|/b, V, is "
+       "refused (the old signal kept: a gain that learns garbage); 0 = no check", 0.0, 20.0, node="controller"),
+    _s("reentry.blend_time", 3e-3, "bumpless re-entry (core/reentry.py): after an open-loop interval or a "
+       "limited sample the law's reference is blended from the measured state back to z(theta) over this "
+       "long, s; 0 = off (the limiter then holds state the law does not know: issue 9's limit cycle)",
+       0.0, 0.1, node="controller"),
     # --- nodes ----------------------------------------------------------------
     _s("mode", "lockstep", "simulator pacing: lockstep (sample k+1 only after command k) or free_running "
        "(wall clock at 1/sample_time)", choices=("lockstep", "free_running"), node="simulator"),
@@ -226,6 +238,23 @@ SPECS: tuple[Spec, ...] = (
     _s("expect_subscribers", 2, "lockstep start waits for this many encoder subscribers "
        "(controller + supervisor)", 0, 100, node="simulator"),
     _s("start_timeout", 60.0, "seconds to wait for the peers before giving up", 0.1, 3600.0, node="simulator"),
+    _s("extra_subscribers", 0, "start waits for this many more subscribers of the cell's per-sample topics "
+       "(a recorder: ros2 bag record, fts_control.ros.bag_record) beyond expect_subscribers", 0, 100,
+       node="simulator"),
+    _s("lockstep.ack_window", 1000, "lockstep: the simulator runs at most this many samples ahead of the slowest "
+       "acknowledger on `progress` (below the sample queues' depth and one revolution); 0 = no credit "
+       "(a lagging reader may lose samples)", 0, 9000, node="simulator"),
+    _s("lockstep.acknowledgers", 1, "lockstep: acknowledgers on `progress` the simulator waits for and never "
+       "runs ahead of (1 = the supervisor; + 1 per recorder started with --ack)", 0, 100, node="simulator"),
+    _s("lockstep.ack_every", 100, "supervisor: acknowledge on `progress` every this many samples taken (and "
+       "whenever it has caught up)", 1, 10000, node="supervisor"),
+    _s("lockstep.phase_wait", 5.0, "supervisor: longest it waits for a spindle phase message that is due at an "
+       "encoder sample (by the stream's own period) before it extrapolates from the previous one (counted, WARN), "
+       "s; 0 = never wait (free-running)", 0.0, 3600.0, node="supervisor"),
+    _s("lockstep.wait", 5.0, "controller, safety.time_base stamp only: longest it waits for a spindle phase "
+       "message that is due (by the stream's own period) and, at a spindle index, for the supervisor's "
+       "announcement of the previous boundary; then it extrapolates / does not learn (counted, WARN), s; "
+       "0 = never wait (free-running)", 0.0, 3600.0, node="controller"),
     _s("require_arming", True, "learn at a boundary only if the supervisor announced it (learning stops when "
        "the supervisor is gone)", node="controller"),
     _s("max_extrapolation", 0.01, "longest the spindle phase is extrapolated before it counts as missing, s",
@@ -237,10 +266,10 @@ SPECS: tuple[Spec, ...] = (
        "convergence_window iterations, nm (0 = off)", 0.0, 1e6, node="supervisor"),
     _s("convergence_window", 3, "supervisor: iterations for the convergence test", 1, 1000, node="supervisor"),
     # --- safety / persistence (controller) -----------------------------------
-    _s("safety.safe_voltage", 0.0, "output on a fault, ramped to at safety.slew_rate, V", -10.0, 10.0,
-       node="controller", live=True),
-    _s("safety.slew_rate", 2.0e4, "output slew-rate limit, V/s (nominal runs reach 7e3 V/s: 0.7 V per sample)",
-       1.0, 1e7, node="controller", live=True),
+    _s("safety.safe_voltage", 0.0, "output on a fault, ramped to at safety.slew_rate, V; not live: a safety "
+       "limit", -10.0, 10.0, node="controller"),
+    _s("safety.slew_rate", 2.0e4, "output slew-rate limit, V/s (nominal runs reach 7e3 V/s: 0.7 V per sample); "
+       "not live: a safety limit", 1.0, 1e7, node="controller"),
     _s("safety.watchdog_timeout", 2e-4, "fault when no valid sample for this long, or the stamps jump by more, s "
        "(2 sample periods; raise it on a non-real-time host)", 1e-5, 10.0, node="controller"),
     _s("safety.time_base", "stamp", "watchdog clock: stamp (sample time: lockstep, bag replay) or wall "
@@ -253,6 +282,28 @@ SPECS: tuple[Spec, ...] = (
     _s("safety.y_max", 1e-3, "encoder sample rejected when |y| exceeds this, m", 1e-6, 0.1, node="controller"),
     _s("safety.omega_max", 1200.0, "spindle sample rejected when omega exceeds this, rad/s", 1.0, 1e4,
        node="controller"),
+    _s("safety.stamp_window", 2e-4, "an encoder sample stamped more than this ahead of the stream (the last "
+       "accepted stamp) is rejected (stamp_ahead) and is not the watchdog's time, s; at most "
+       "safety.watchdog_timeout (2 sample periods: one lost sample is still on the stream)", 1e-5, 10.0, node=CS),
+    _s("safety.stamp_follow", 10, "a stream that jumps (ahead by more than safety.stamp_window, or back: a "
+       "restarted simulator) is followed after this many consecutive samples that go on consistently from "
+       "the jump; spindle phase messages likewise (window: max_extrapolation)", 2, 1000000, node=CS),
+    _s("safety.following_error_max", 15e-6, "following-error alarm: fault when |y - z(theta)| exceeds this, m "
+       "(against the re-entry blend's reference while one started by an open-loop interval runs; worst normal "
+       "run 8.1 um: paper profile, SMC); 0 = off; not live: a safety limit", 0.0, 1e-3, node="controller"),
+    _s("safety.saturation_fraction", 0.2, "saturation watchdog: fault when at least this fraction of the last "
+       "safety.saturation_window controller samples were on the clamp or the slew limit (normal runs: none; "
+       "a limit cycle: > 90 %); 0 = off; not live: a safety limit", 0.0, 1.0, node="controller"),
+    _s("safety.saturation_window", 100, "saturation watchdog window, samples", 1, 1000000, node="controller"),
+    _s("safety.liveness_timeout", 3.0, "with safety.time_base stamp: fault (ramp to safe_voltage) when no "
+       "encoder sample has arrived for this long on the wall clock, s (above the 2 s a stalled supervisor holds a "
+       "lockstep cell in the campaign); 0 = off", 0.0, 60.0, node="controller"),
+    _s("safety.source_check", "learn", "encoder samples from a publisher other than the drive are dropped "
+       "(not answered, counted): learn (the publisher of the first accepted sample; another one only once "
+       "that one has left the graph), node (the publishers of the node safety.drive_node), off",
+       choices=("learn", "node", "off"), node="controller"),
+    _s("safety.drive_node", "simulator", "safety.source_check node: the drive's node name, relative to the "
+       "controller's namespace or absolute", node="controller"),
     _s("persistence.path", "", "file of the learned signal (u_ILC, eta_hat); empty = not persisted",
        node="controller"),
     _s("persistence.save_period", 0.0, "minimum time between saves of the learned signal, s (0: every "
@@ -397,6 +448,14 @@ def check_consistency(p: Mapping[str, Any], declared: set[str] | None = None) ->
     if has("safety.watchdog_timeout", "sample_time") and p["safety.watchdog_timeout"] < p["sample_time"]:
         raise ParameterError(f"parameter 'safety.watchdog_timeout' ({p['safety.watchdog_timeout']}) must be at "
                              f"least one sample_time ({p['sample_time']})")
+    if has("safety.stamp_window", "sample_time") and p["safety.stamp_window"] < p["sample_time"]:
+        raise ParameterError(f"parameter 'safety.stamp_window' ({p['safety.stamp_window']}) must be at least one "
+                             f"sample_time ({p['sample_time']}): the next sample is that far ahead")
+    if has("safety.stamp_window", "safety.watchdog_timeout") and \
+            p["safety.stamp_window"] > p["safety.watchdog_timeout"] * (1 + 1e-9):
+        raise ParameterError(f"parameter 'safety.stamp_window' ({p['safety.stamp_window']}) must not exceed "
+                             f"'safety.watchdog_timeout' ({p['safety.watchdog_timeout']}): one sample stamped "
+                             "between the two would be accepted and latch 'missing samples'")
     if has("multi_freq.orders", "multi_freq.amplitudes") and \
             len(p["multi_freq.orders"]) != len(p["multi_freq.amplitudes"]):
         raise ParameterError("parameters 'multi_freq.orders' and 'multi_freq.amplitudes' must have the "

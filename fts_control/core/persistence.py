@@ -23,6 +23,14 @@ fsync of the directory): after a crash at any instant the target holds either
 the previous complete state or the new one, never a mix.  :func:`load` never
 modifies or deletes the file; a refused file is moved aside only on request
 (:func:`quarantine`), never overwritten.
+
+What :func:`load` refuses besides damage and another configuration: a signal that is not
+plausible for the plant (``u_max_abs``: |u_ILC| / b beyond the DAC range would be a
+feed-forward the output stage can only clamp; a negative eta_hat; a length other than the
+configuration's bins), and anything but a regular file (a FIFO or a device is refused
+without being opened: :class:`SpecialFileError`, which is *not* moved aside -- it is not
+ours to rename, and :func:`save` never replaces it either).  :func:`check_writable` says at
+start-up why saves would fail (a missing or unwritable directory), by trying.
 """
 from __future__ import annotations
 
@@ -30,6 +38,7 @@ import hashlib
 import json
 import math
 import os
+import stat
 import sys
 import threading
 import time
@@ -39,16 +48,22 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from .config import PersistenceConfig
+from .files import FileRefused, NotRegular, directory_problem, kind, read_regular
 
 FORMAT = "fts_control.learned_signal"
 VERSION = 1
 PAYLOAD = "float64-le"
 MAX_HEADER = 1 << 16            # a header longer than this is not ours
+MAX_FILE = MAX_HEADER + 8 * 200_000 + 1    # the longest header and samples_per_iteration's upper bound
 _TMP_MARK = ".tmp-"
 
 
 class PersistenceError(Exception):
-    """A learned-signal file exists but must not be used: corrupt, truncated, or learned elsewhere."""
+    """A learned-signal file exists but must not be used: corrupt, truncated, implausible, or learned elsewhere."""
+
+
+class SpecialFileError(PersistenceError):
+    """The path is not a regular file (a FIFO, a device, a directory...): not read, not moved, not replaced."""
 
 
 @dataclass
@@ -241,6 +256,9 @@ def save(path: str | os.PathLike, u: Sequence[float], eta_hat: float, iterations
     """
     path = Path(path)
     data = encode(u, eta_hat, iterations, fp)
+    what = special_file(path)
+    if what:                         # os.replace would put a regular file where a FIFO or a device was
+        raise SpecialFileError(f"{path} is {what}, not a regular file: not replaced")
     tmp = _tmp_name(path)
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o644)
     try:
@@ -261,25 +279,75 @@ def save(path: str | os.PathLike, u: Sequence[float], eta_hat: float, iterations
     _fsync_dir(path.parent)          # the rename itself is durable
 
 
-def load(path: str | os.PathLike, fp: Mapping[str, Any]) -> LearnedState | None:
+def u_limit(p: Mapping[str, Any]) -> float:
+    """The largest plausible |u_ILC|, m/s^2: b times the DAC range, b * max(|u_min|, |u_max|).
+
+    u_ILC enters the command as u_ILC / b volts (eq. 22): beyond this it alone asks more than the
+    output can give, which no learning on this plant converges to.
+    """
+    return float(p["model.b"]) * max(abs(float(p["u_min"])), abs(float(p["u_max"])))
+
+
+def load(path: str | os.PathLike, fp: Mapping[str, Any], u_max_abs: float = math.inf) -> LearnedState | None:
     """The saved state, None if there is no file; PersistenceError if it must not be used.
 
-    Read-only: a refused file stays exactly as it is (see :func:`quarantine`).
-    Leftover temporary files of an interrupted save are not looked at.
+    ``u_max_abs``: the largest plausible |u_ILC| (:func:`u_limit`), m/s^2.  A path that is not a
+    regular file raises :class:`SpecialFileError` without being opened.  Read-only: a refused
+    file stays exactly as it is (see :func:`quarantine`).  Leftover temporary files of an
+    interrupted save are not looked at.
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = read_regular(path, MAX_FILE)
     except FileNotFoundError:
         return None
+    except NotRegular as exc:
+        raise SpecialFileError(f"learned-signal file {exc}") from None
+    except FileRefused as exc:
+        raise PersistenceError(f"learned-signal file {exc}") from None
     except OSError as exc:
-        raise PersistenceError(f"{path}: cannot read: {exc.strerror}") from None
+        raise PersistenceError(f"{path}: cannot read: {exc.strerror or type(exc).__name__}") from None
     state = decode(data, str(path))
     diff = describe_mismatch(state.fingerprint, fp)
     if diff:
         raise PersistenceError(f"{path}: learned under another configuration: " + "; ".join(diff))
+    _check_plausible(state, fp, u_max_abs, str(path))
     state.path = str(path)
     return state
+
+
+def _check_plausible(state: LearnedState, fp: Mapping[str, Any], u_max_abs: float, name: str) -> None:
+    bins = fp.get("samples_per_iteration")
+    if state.u and bins is not None and len(state.u) != int(bins):
+        raise PersistenceError(f"{name}: implausible: {len(state.u)} bins, the configuration has {bins}")
+    if not state.eta_hat >= 0.0:
+        raise PersistenceError(f"{name}: implausible: eta_hat = {state.eta_hat!r} < 0")
+    if state.iterations < 0:
+        raise PersistenceError(f"{name}: implausible: {state.iterations} iterations")
+    peak = max((abs(v) for v in state.u), default=0.0)
+    if peak > u_max_abs:
+        b = fp.get("model.b")
+        volts = f" = {peak / float(b):.4g} V at b = {float(b):g}" if b else ""
+        raise PersistenceError(f"{name}: implausible for the plant: |u_ILC| reaches {peak:.4g} m/s^2{volts}, "
+                               f"beyond the DAC range (at most {u_max_abs:.4g} m/s^2)")
+
+
+def special_file(path: str | os.PathLike) -> str:
+    """What the path is when it exists and is not a regular file ("a FIFO", ...), else ""."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return ""
+    return "" if stat.S_ISREG(st.st_mode) else kind(st.st_mode)
+
+
+def check_writable(path: str | os.PathLike) -> str:
+    """Why saving to ``path`` would fail ("" when it would not): a special file there, or its directory."""
+    what = special_file(path)
+    if what:
+        return f"{path} is {what}, not a regular file: the learned signal is not saved there"
+    why = directory_problem(path)
+    return f"{why}: the learned signal is not saved" if why else ""
 
 
 def quarantine(path: str | os.PathLike) -> Path:
@@ -293,7 +361,7 @@ def quarantine(path: str | os.PathLike) -> Path:
         new = path.with_name(f"{path.name}.rejected-{stamp}" + (f"-{k}" if k else ""))
         try:
             # link + unlink: unlike rename, link refuses an existing target
-            os.link(path, new)
+            os.link(path, new, follow_symlinks=False)    # a link is moved aside, not what it points to
         except FileExistsError:
             continue
         except OSError:

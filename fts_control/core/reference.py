@@ -81,10 +81,10 @@ def build_path(cfg: ReferenceConfig, limits: PathLimits | None) -> ToolPath:
     elif kind == "harmonics":
         path = HarmonicPath(cfg.harmonic_orders, cfg.harmonic_amplitudes, cfg.harmonic_phases, cfg.offset)
     elif kind == "table":
-        from .toolpath_table import TablePath  # optional: it loads a file and needs numpy's spline maths
+        from .toolpath_table import TablePath, table_dirs  # optional: it loads a file, numpy's spline maths
         if limits is None:
             raise ValueError("a table tool path is checked against the plant: PathLimits needed")
-        path = TablePath.from_csv(cfg.table_file, limits)
+        path = TablePath.from_csv(cfg.table_file, limits, dirs=table_dirs(cfg.table_dirs))
     else:  # validated by params already
         raise ValueError(f"unknown reference.kind {kind!r}")
     if path.peak > cfg.stroke:
@@ -134,7 +134,9 @@ def from_spec(text: str, base: Mapping[str, Any]) -> tuple[ToolPath, dict[str, A
             continue
         name = key if key.startswith("reference.") else f"reference.{key}"
         if not name.startswith("reference.") or name not in P.SPEC_BY_NAME:
-            raise ValueError(f"tool path: unknown key '{key}' (expected reference.* parameters)")
+            raise ValueError(f"tool path: unknown key '{key[:80]}' (expected reference.* parameters)")
+        if name == "reference.table_dirs":      # where files may be read from is the node's, not the sender's
+            raise ValueError("tool path: reference.table_dirs cannot be set by a message (a node parameter)")
         given[name] = P.SPEC_BY_NAME[name].check(value)
     merged = {**base, **{k: v for k, v in given.items() if k.startswith("reference.")}}
     P.check_consistency(merged)

@@ -13,7 +13,17 @@ single bad sample in them stays for the rest of the part.  So:
   slew-limits the voltage, and applies the anti-windup strategy;
 * :class:`SafeController` puts them together: rejected samples hold the last
   output, a fault ramps to ``safe_voltage`` and freezes learning, and the
-  learned signal is never touched by any of it.
+  learned signal is never touched by any of it;
+* two alarms catch a loop that runs but does not track (issue 9: a limit cycle at the
+  slew limit with every node reporting OK): the **following-error alarm**
+  (|y - z(theta)| > ``safety.following_error_max``; while a re-entry blend started by an
+  open-loop interval runs, against z(theta) + r, :mod:`fts_control.core.reentry`) and the
+  **saturation watchdog** (at least ``safety.saturation_fraction`` of the last
+  ``safety.saturation_window`` samples on the clamp or the slew limit); each latches a
+  fault with its own cause;
+* every open-loop interval ends in a bumpless re-entry (:meth:`Controller.reenter`): a
+  stamp gap (the observer coasted through it with the held output), :meth:`reset_fault`,
+  :meth:`reactivate`.
 
 Plain Python floats, no clock of its own: every time is passed in (``now_s``,
 seconds of a monotonic or simulated clock; stamps in integer nanoseconds), so
@@ -28,7 +38,7 @@ from typing import Any, Mapping
 from .config import SafetyLimits
 from .controller import Controller
 from .guard import InputGuard
-from .output_stage import NONFINITE
+from .output_stage import CLAMP, NONFINITE, SLEW
 from .watchdog import FAULT, OK, WAITING, Watchdog
 
 __all__ = ["FAULT", "OK", "WAITING", "InputGuard", "SafeController", "Watchdog"]
@@ -55,7 +65,11 @@ class SafeController:
     ``tick(now_s)`` drives the watchdog and the ramp when no samples arrive at all.
     """
 
-    def __init__(self, controller: Controller, guard: InputGuard, watchdog: Watchdog, safe_voltage: float) -> None:
+    def __init__(self, controller: Controller, guard: InputGuard, watchdog: Watchdog, safe_voltage: float,
+                 alarms: SafetyLimits | None = None) -> None:
+        """``alarms``: the following-error alarm, the saturation watchdog and the reset's staleness
+        (``safety.following_error_max``, ``saturation_fraction``, ``saturation_window``, ``liveness_timeout``);
+        None: the alarms off."""
         self.controller = controller
         self.output = controller.output
         self.guard = guard
@@ -74,6 +88,25 @@ class SafeController:
         self._t_out = -INF              # now_s of the last output
         self._last_good_stamp = -1
         self._gap_ns = int(1.5 * self.ts * 1e9)
+        self._ts_ns = self.ts * 1e9
+        # the alarms (0: off)
+        self.following_error_max = float(alarms.following_error_max) if alarms is not None else 0.0
+        self.saturation_window = max(1, int(alarms.saturation_window)) if alarms is not None else 1
+        self.saturation_fraction = float(alarms.saturation_fraction) if alarms is not None else 0.0
+        stale_after = float(alarms.liveness_timeout) if alarms is not None else 0.0
+        self._sat_limit = (max(1, math.ceil(self.saturation_fraction * self.saturation_window - 1e-9))
+                           if self.saturation_fraction > 0.0 else 0)
+        self._sat_ring = bytearray(self.saturation_window)
+        self._sat_i = 0
+        self._sat_n = 0
+        self.following_error_trips = 0
+        self.saturation_trips = 0
+        self.max_following_error = 0.0      # m, largest |e_follow| seen while not faulted
+        self.reentries = 0                  # open-loop intervals ended (gap, reset, reactivation)
+        self.stale_after = max(stale_after, watchdog.timeout_s)   # reset_fault refused beyond this
+        self._t_seen = -INF                 # now_s of the last sample the guard passed
+        self._omega_seen = math.nan         # its spindle speed
+        self.last_refusal = ""
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any], controller: Controller | None = None) -> SafeController:
@@ -81,7 +114,8 @@ class SafeController:
         limits = SafetyLimits.from_params(p)
         if controller is None:
             controller = Controller(p)
-        return cls(controller, InputGuard.from_limits(limits), Watchdog.from_limits(limits), limits.safe_voltage)
+        return cls(controller, InputGuard.from_limits(limits), Watchdog.from_limits(limits), limits.safe_voltage,
+                   limits)
 
     # -- per sample ------------------------------------------------------------------------
     @property
@@ -93,6 +127,7 @@ class SafeController:
         """The voltage for one encoder sample: y (m), theta (rad), omega (rad/s), stamp (ns), now (s)."""
         wd = self.watchdog
         if self.guard.check(y, theta, omega, stamp_ns):
+            self._t_seen, self._omega_seen = now_s, omega
             good = wd.sample(stamp_ns, now_s, omega)
         else:
             good = False
@@ -108,14 +143,46 @@ class SafeController:
             # samples were lost or rejected in their slot: the held output left a transient that is
             # not the plant's repeatable behaviour, so this iteration is not learned from
             self._pause_learning()
+            # ... and the law re-enters from the measured state, the observer coasted through the gap
+            missed = int(round((stamp_ns - self._last_good_stamp) / self._ts_ns)) - 1
+            ctrl.reenter(self.output.u, missed if missed > 0 else 0)
+            self.reentries += 1
         self._last_good_stamp = stamp_ns
         u = ctrl.step(y, theta, omega)
         self.steps += 1
-        if ctrl.limited == NONFINITE:       # the stage held the last output; that is a fault, not saturation
+        why = ctrl.limited
+        if why == NONFINITE:                # the stage held the last output; that is a fault, not saturation
             wd.trip("controller output non-finite", now_s)
+        ef, fe = ctrl.e_follow, self.following_error_max
+        a = ef if ef >= 0.0 else -ef
+        if a > self.max_following_error:
+            self.max_following_error = a
+        if fe > 0.0 and a > fe:
+            self._alarm("following error", f"|e| = {a * 1e6:.4g} um > safety.following_error_max "
+                        f"{fe * 1e6:.4g} um (e = y - z(theta){' - r: re-entry blend' if ef != ctrl.e else ''})", now_s)
+        if self._sat_limit:
+            lim = 1 if why is CLAMP or why is SLEW else 0
+            ring, i = self._sat_ring, self._sat_i
+            self._sat_n += lim - ring[i]
+            ring[i] = lim
+            self._sat_i = i + 1 if i + 1 < self.saturation_window else 0
+            if self._sat_n >= self._sat_limit:
+                self._alarm("saturation", f"{self._sat_n} of the last {self.saturation_window} samples on the "
+                            f"clamp or the slew limit (safety.saturation_fraction {self.saturation_fraction:g}): "
+                            f"limit cycle or lost authority, last |e| = {abs(ctrl.e) * 1e6:.4g} um", now_s)
         if self._resume_at is not None and ctrl.boundaries >= self._resume_at:
             self._resume_learning()
         return u
+
+    def _alarm(self, cause: str, detail: str, now_s: float) -> None:
+        """Latch a fault with its own cause (the first cause is kept); the ramp starts at the next sample."""
+        if self.watchdog.faulted:
+            return
+        if cause == "following error":
+            self.following_error_trips += 1
+        else:
+            self.saturation_trips += 1
+        self.watchdog.trip(f"{cause}: {detail}", now_s)
 
     def tick(self, now_s: float) -> float:
         """No sample this period: check the watchdog, ramp if faulted, else hold.
@@ -191,8 +258,49 @@ class SafeController:
         self.controller.apply_gains(p)
         self.safe_voltage = float(safe_voltage)
 
-    def reset_fault(self) -> bool:
-        """Clear a latched fault (operator action); False if there was none.
+    def reset_refusal(self, now_s: float | None = None) -> str:
+        """Why a fault may not be reset now ("" if it may): the cause persists.
+
+        The spindle is still stopped (the last sample's omega below ``safety.spindle_stop_omega``),
+        or the stream is stale (no sample the guard passed for more than ``safety.liveness_timeout``,
+        at least ``safety.watchdog_timeout``, before ``now_s``; None: not checked).
+        """
+        wd = self.watchdog
+        om = self._omega_seen
+        if om == om and om < wd.stop_omega:
+            return f"spindle still stopped: omega {om:.6g} rad/s < safety.spindle_stop_omega {wd.stop_omega:.6g}"
+        if self._t_seen == -INF:
+            return "no encoder sample has arrived yet"
+        if now_s is not None and now_s - self._t_seen > self.stale_after:
+            return f"stream stale: no valid sample for {now_s - self._t_seen:.6g} s (> {self.stale_after:.6g} s)"
+        return ""
+
+    def reactivate(self) -> None:
+        """The output is switched on again (lifecycle activate) after it was off (ramped to the safe voltage).
+
+        The watchdog re-arms as at start-up (the stamps went on while it was off: that gap is not
+        "missing samples"), the guard forgets the last stamp, and the law re-enters bumplessly from
+        the output the ramp left.  A latched fault stays latched.
+        """
+        if self.watchdog.faulted or self._in_fault:
+            return
+        self.watchdog.reset()
+        self.guard.restart()
+        self._last_good_stamp = -1
+        self._clear_saturation()
+        ctrl = self.controller
+        ctrl.restart()
+        ctrl.reenter(self.output.u)
+        self.reentries += 1
+        self._pause_learning()
+
+    def _clear_saturation(self) -> None:
+        self._sat_ring = bytearray(self.saturation_window)
+        self._sat_i = self._sat_n = 0
+
+    def reset_fault(self, now_s: float | None = None) -> bool:
+        """Clear a latched fault (operator action); False if there was none or its cause persists
+        (:meth:`reset_refusal`; the reason in ``last_refusal``).
 
         The feedback state (observer, integrators) restarts: it is stale after
         the fault.  eta_hat and the ILC memory are kept; the ILC's partial trace
@@ -202,6 +310,11 @@ class SafeController:
         ramp left it, slew-limited.
         """
         if not self.watchdog.faulted and not self._in_fault:
+            self.last_refusal = "no fault latched"
+            return False
+        why = self.reset_refusal(now_s)
+        self.last_refusal = why
+        if why:
             return False
         self.watchdog.reset()
         self.guard.restart()
@@ -209,6 +322,9 @@ class SafeController:
         self._in_fault = False
         ctrl = self.controller
         ctrl.restart()                      # keeps eta_hat and u_ILC
+        ctrl.reenter(self.output.u)         # bumpless: the law re-enters from the output the ramp left
+        self.reentries += 1
+        self._clear_saturation()
         self._resume_at = ctrl.boundaries + 1
         return True
 
@@ -238,6 +354,13 @@ class SafeController:
             "learning_resumes_at_boundary": self._resume_at,
             "eta_hat": ctrl.eta_hat,
             "ilc_iterations": ctrl.ilc.iterations if ctrl.ilc is not None else 0,
+            "following_error_trips": self.following_error_trips,
+            "saturation_trips": self.saturation_trips,
+            "max_following_error": self.max_following_error,
+            "saturated_in_window": self._sat_n,
+            "reentries": self.reentries,
+            "rebases_on_limit": ctrl.rebases,
+            "refused_ilc_updates": ctrl.refused_updates,
         }
 
 

@@ -36,28 +36,115 @@ Validation (each fault is a :class:`ToolPathError` naming the file and the
   matters near the resonance (sqrt(a1) = 247 Hz), where the spring and inertia
   terms cancel in u: the voltage looks small but the motion then hangs on the
   model's a1 being exact, which it is not (plant mismatch is ~8 %).
+
+Files (the name may come from a message on the ``tool_path`` topic): only from the
+directories of ``reference.table_dirs`` (:func:`table_dirs`; symbolic links resolved), only
+a regular file (a FIFO or a device is refused unopened), at most ``MAX_TABLE_BYTES`` and
+``MAX_TABLE_ROWS`` data rows.  Faults name the file and the line, never the line's content
+(whatever file was named, none of it reaches a log or ``/diagnostics``).
+
+Off the control thread (:func:`cooperative`): a node parses a table handed over on a topic on
+a worker thread; inside ``cooperative()`` the parser sleeps briefly every ``CHUNK`` rows, so
+the control thread gets the interpreter within a fraction of a millisecond (without it, a
+thread that computes holds it for the interpreter's switch interval, 5 ms, at a time).
 """
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import os
+import threading
+import time
+from array import array
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
 from .config import PathLimits
+from .files import FileRefused, inside, read_regular
 
 TWO_PI = 2.0 * math.pi
 MIN_POINTS = 8             # rows per revolution, at least
 MAX_GAP = math.pi / 4.0    # rad, largest allowed angle step between rows (wrap included)
 DEFAULT_TABLE_SIZE = 8192  # uniform points per revolution of the evaluation table
 MARGIN = 0.2               # of the output range, kept for the feedback and the learned signal
+MAX_TABLE_BYTES = 8 << 20  # a file larger than this is refused unread (200 000 rows of two numbers fit)
+MAX_TABLE_ROWS = 200_000   # data rows; the spline's solve is linear in them (~0.5 s here at the limit)
+CHUNK = 256                # rows between two pauses of a cooperative parse (~0.3 ms of work)
+PAUSE_S = 5e-5             # the pause: long enough for a waiting thread to take the interpreter
 
 
 class ToolPathError(ValueError):
     """A tool-path table is unreadable, malformed, or asks more than the FTS can do."""
+
+
+_coop = threading.local()
+
+
+@contextmanager
+def cooperative() -> Iterator[None]:
+    """Tables built in this thread inside the block pause every ``CHUNK`` rows (see the module docstring)."""
+    before = getattr(_coop, "on", False)
+    _coop.on = True
+    try:
+        yield
+    finally:
+        _coop.on = before
+
+
+def _pause() -> None:
+    if getattr(_coop, "on", False):
+        time.sleep(PAUSE_S)
+
+
+def table_dirs(spec: str) -> list[Path]:
+    """The directories of ``reference.table_dirs``: '{config}' replaced, relative ones from the working directory."""
+    out = []
+    for entry in str(spec).split(os.pathsep):
+        entry = entry.strip()
+        if not entry:
+            continue
+        if "{config}" in entry:
+            from .params import config_dir  # lazy: only when the setting names it
+            entry = entry.replace("{config}", str(config_dir()))
+        out.append(Path(entry) if os.path.isabs(entry) else Path.cwd() / entry)
+    return out
+
+
+def _short(name: object) -> str:
+    text = str(name)
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
+def locate(name: str | os.PathLike, dirs: Sequence[Path]) -> Path:
+    """The table file ``name`` inside ``dirs`` (else ToolPathError, with no hint of what exists outside).
+
+    A relative name is tried in each directory, then (as before the directories existed) from the
+    working directory and the config directory; only candidates whose real path lies in one of
+    ``dirs`` count, so ``../../etc/passwd`` and a link out of a directory are refused alike.
+    """
+    p = Path(name)
+    if p.is_absolute():
+        candidates = [p]
+    else:
+        candidates = [d / p for d in dirs] + [Path.cwd() / p]
+        try:
+            from .params import config_dir  # lazy: only for relative names
+            candidates.append(config_dir() / p)
+        except ValueError:
+            pass
+    allowed = [c for c in candidates if inside(c, dirs)]
+    if not allowed:
+        where = os.pathsep.join(str(d) for d in dirs) or "none"
+        raise ToolPathError(f"tool-path table {_short(name)!r} is outside the table directories "
+                            f"(reference.table_dirs: {where}): refused, not read")
+    for c in allowed:
+        if os.path.lexists(c):
+            return c
+    return allowed[0]
 
 
 def _is_number(text: str) -> bool:
@@ -66,6 +153,13 @@ def _is_number(text: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def _floats(a: np.ndarray) -> array:
+    """The values of a float array as a Python ``array('d')`` (one copy of the bytes)."""
+    out = array("d")
+    out.frombytes(np.ascontiguousarray(a, dtype=float).tobytes())
+    return out
 
 
 def _periodic_spline_m(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -94,23 +188,28 @@ def _periodic_spline_m(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     u = np.zeros(n)
     u[0], u[-1] = gamma, alpha
 
-    lo_l, up_l, td_l = lower.tolist(), upper.tolist(), tdiag.tolist()   # plain floats: fast scalar loop
+    # plain floats in arrays: a fast scalar loop, and no conversion of all rows in one call
+    lo_l, up_l, td_l = _floats(lower), _floats(upper), _floats(tdiag)
 
     def thomas(r: np.ndarray) -> np.ndarray:
-        r_l = r.tolist()
-        c = [0.0] * n
-        g = [0.0] * n
+        r_l = _floats(r)
+        c = array("d", bytes(8 * n))
+        g = array("d", bytes(8 * n))
         c[0] = up_l[0] / td_l[0]
         g[0] = r_l[0] / td_l[0]
-        for i in range(1, n):
-            den = td_l[i] - lo_l[i] * c[i - 1]
-            c[i] = up_l[i] / den
-            g[i] = (r_l[i] - lo_l[i] * g[i - 1]) / den
-        out = [0.0] * n
+        for start in range(1, n, CHUNK):
+            for i in range(start, min(start + CHUNK, n)):
+                den = td_l[i] - lo_l[i] * c[i - 1]
+                c[i] = up_l[i] / den
+                g[i] = (r_l[i] - lo_l[i] * g[i - 1]) / den
+            _pause()
+        out = array("d", bytes(8 * n))
         out[-1] = g[-1]
-        for i in range(n - 2, -1, -1):
-            out[i] = g[i] - c[i] * out[i + 1]
-        return np.array(out)
+        for stop in range(n - 2, -1, -CHUNK):
+            for i in range(stop, max(stop - CHUNK, -1), -1):
+                out[i] = g[i] - c[i] * out[i + 1]
+            _pause()
+        return np.frombuffer(out, dtype=float).copy()
 
     ys = thomas(rhs)
     q = thomas(u)
@@ -229,20 +328,23 @@ class TablePath:
         self._h2 = 0.5 * hstep * hstep
 
     def _check_rows(self, ang: np.ndarray, zz: np.ndarray, line_no: list[int], stroke: float) -> None:
+        # vectorised: a long Python loop over rows would hold the interpreter on a worker thread
         src = self.source
         n = ang.size
         if n == 0:
             raise ToolPathError(f"{src}: no data rows (empty table)")
-        for k in range(n):
-            if not (math.isfinite(ang[k]) and math.isfinite(zz[k])):
-                raise ToolPathError(f"{src}, line {line_no[k]}: non-finite value ({ang[k]!r}, {zz[k]!r})")
+        bad = np.flatnonzero(~(np.isfinite(ang) & np.isfinite(zz)))
+        if bad.size:
+            k = int(bad[0])
+            raise ToolPathError(f"{src}, line {line_no[k]}: non-finite value ({ang[k]!r}, {zz[k]!r})")
         if not (0.0 <= ang[0] < TWO_PI):
             raise ToolPathError(f"{src}, line {line_no[0]}: first angle {ang[0]!r} rad must be in [0, 2 pi)")
-        for k in range(1, n):
-            if not ang[k] > ang[k - 1]:
-                raise ToolPathError(f"{src}, line {line_no[k]}: angle {ang[k]!r} rad is not greater than the "
-                                    f"previous row's {ang[k - 1]!r} (line {line_no[k - 1]}): angles must be "
-                                    "strictly increasing")
+        bad = np.flatnonzero(~(ang[1:] > ang[:-1]))
+        if bad.size:
+            k = int(bad[0]) + 1
+            raise ToolPathError(f"{src}, line {line_no[k]}: angle {ang[k]!r} rad is not greater than the "
+                                f"previous row's {ang[k - 1]!r} (line {line_no[k - 1]}): angles must be "
+                                "strictly increasing")
         if not ang[-1] < ang[0] + TWO_PI:
             raise ToolPathError(f"{src}, line {line_no[-1]}: last angle {ang[-1]!r} rad is not below first + 2 pi "
                                 f"= {ang[0] + TWO_PI!r}: the table must cover one revolution, without the "
@@ -257,24 +359,29 @@ class TablePath:
             wrap = " (across the wrap to the first row)" if nxt == 0 else ""
             raise ToolPathError(f"{src}, line {line_no[k]}: gap of {gaps[k]:.4f} rad to the next row (line "
                                 f"{line_no[nxt]}){wrap} exceeds the largest allowed {MAX_GAP:.4f} rad (pi/4)")
-        for k in range(n):
-            if abs(zz[k]) > stroke:
-                raise ToolPathError(f"{src}, line {line_no[k]}: |z| = {abs(zz[k]):.4e} m exceeds the FTS stroke "
-                                    f"{stroke:.4e} m")
+        bad = np.flatnonzero(np.abs(zz) > stroke)
+        if bad.size:
+            k = int(bad[0])
+            raise ToolPathError(f"{src}, line {line_no[k]}: |z| = {abs(zz[k]):.4e} m exceeds the FTS stroke "
+                                f"{stroke:.4e} m")
 
     @classmethod
     def from_csv(cls, path: str | os.PathLike, limits: PathLimits, *, margin: float = MARGIN,
-                 table_size: int = DEFAULT_TABLE_SIZE) -> "TablePath":
+                 table_size: int = DEFAULT_TABLE_SIZE, dirs: Sequence[str | os.PathLike] | None = None
+                 ) -> "TablePath":
         """Load and validate a table file.
 
-        A relative path that does not exist from the working directory is also
-        looked up under the package's config directory (so a scenario can say
-        ``toolpaths/sine20.csv`` whichever directory a node starts in).
+        ``dirs`` (``reference.table_dirs``, see :func:`table_dirs` and :func:`locate`): the file must
+        be in one of them.  Without ``dirs`` (tools, tests), a relative path that does not exist
+        from the working directory is also looked up under the package's config directory (so a
+        scenario can say ``toolpaths/sine20.csv`` whichever directory a node starts in).
         """
         p = Path(path)
         if str(path) == "":
             raise ToolPathError("reference.table_file is empty: a table tool path needs a CSV file")
-        if not p.is_absolute() and not p.exists():
+        if dirs is not None:
+            p = locate(path, [Path(d) for d in dirs])
+        elif not p.is_absolute() and not p.exists():
             try:
                 from .params import config_dir  # lazy: only for relative names
                 alt = config_dir() / p
@@ -283,37 +390,48 @@ class TablePath:
             except ValueError:
                 pass
         try:
-            text = p.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-            raise ToolPathError(f"cannot read tool-path table {p}: {why}") from None
-        angles: list[float] = []
-        zs: list[float] = []
-        lines: list[int] = []
+            data = read_regular(p, MAX_TABLE_BYTES)
+        except FileRefused as exc:
+            raise ToolPathError(f"cannot read tool-path table {exc}") from None
+        except OSError as exc:
+            raise ToolPathError(f"cannot read tool-path table {p}: {exc.strerror or type(exc).__name__}") from None
+        angles, zs, lines = array("d"), array("d"), []
         first_content = True
-        for no, raw in enumerate(text.splitlines(), start=1):
-            body = raw.split("#", 1)[0].strip()
-            if not body:
-                continue
-            fields = [f.strip() for f in body.split(",")]
-            was_first, first_content = first_content, False
-            if was_first and not any(_is_number(f) for f in fields):
-                continue                                   # header row
-            if len(fields) != 2:
-                raise ToolPathError(f"{p}, line {no}: expected 2 comma-separated fields (angle_rad, z_m), "
-                                    f"got {len(fields)}: {body!r}")
-            try:
-                a, z = float(fields[0]), float(fields[1])
-            except ValueError:
-                raise ToolPathError(f"{p}, line {no}: not a number in {body!r}") from None
-            if not (math.isfinite(a) and math.isfinite(z)):
-                raise ToolPathError(f"{p}, line {no}: non-finite value in {body!r}")
-            angles.append(a)
-            zs.append(z)
-            lines.append(no)
-        if not angles:
+        text = io.TextIOWrapper(io.BytesIO(data), encoding="utf-8", newline=None)
+        no = 0
+        try:
+            for no, raw in enumerate(text, start=1):
+                if not no % CHUNK:
+                    _pause()
+                body = raw.split("#", 1)[0].strip()
+                if not body:
+                    continue
+                fields = [f.strip() for f in body.split(",")]
+                was_first, first_content = first_content, False
+                if was_first and not any(_is_number(f) for f in fields):
+                    continue                                   # header row
+                # the row's text is never quoted: the file may be anything the sender named
+                if len(fields) != 2:
+                    raise ToolPathError(f"{p}, line {no}: expected 2 comma-separated fields (angle_rad, z_m), "
+                                        f"got {len(fields)}")
+                try:
+                    a, z = float(fields[0]), float(fields[1])
+                except ValueError:
+                    raise ToolPathError(f"{p}, line {no}: not a number in field "
+                                        f"{1 if not _is_number(fields[0]) else 2}") from None
+                if not (math.isfinite(a) and math.isfinite(z)):
+                    raise ToolPathError(f"{p}, line {no}: non-finite value") from None
+                if len(lines) >= MAX_TABLE_ROWS:
+                    raise ToolPathError(f"{p}, line {no}: more than {MAX_TABLE_ROWS} data rows")
+                angles.append(a)
+                zs.append(z)
+                lines.append(no)
+        except UnicodeDecodeError:
+            raise ToolPathError(f"{p}, after line {no}: not UTF-8 text") from None
+        if not lines:
             raise ToolPathError(f"{p}: no data rows (the file is empty or holds only comments/a header)")
-        return cls(angles, zs, limits, margin=margin, table_size=table_size, source=str(p), lines=lines)
+        return cls(np.frombuffer(angles, dtype=float).copy(), np.frombuffer(zs, dtype=float).copy(), limits,
+                   margin=margin, table_size=table_size, source=str(p), lines=lines)
 
     def eval(self, theta: float) -> tuple[float, float, float]:
         """(z, dz/dtheta, d2z/dtheta2) at any finite angle theta (rad), wrapped into [0, 2 pi).

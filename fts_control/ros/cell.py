@@ -2,12 +2,18 @@
 
     ros2 run fts_control cell --scenario nominal --controller ilc_asmc --iterations 10
     python -m fts_control.ros.cell --separate            # three processes, as `ros2 run` of each would
+    python -m fts_control.ros.cell --extra-subscribers 1  # wait for a recorder (ros2 bag record) to subscribe
+    python -m fts_control.ros.cell --extra-subscribers 1 --ack-recorders 1   # ... that takes part in the credit
 
 Composed, the three nodes share one thread and one inline WaitSet loop
 (:class:`fts_control.ros.inline_loop.InlineLoop`); their messages still go over DDS topics, so
 ``ros2 topic echo`` and ``ros2 bag record`` see the same traffic either way.  The
 supervisor prints its per-iteration table as it comes; the run ends after
 ``--iterations``.
+
+Lockstep (default) is exact at any load: the simulator sends sample k+1 only after the command
+for sample k came back and while no acknowledger on ``progress`` (the supervisor, a
+``bag_record --ack``) is more than ``lockstep.ack_window`` samples behind.
 """
 from __future__ import annotations
 
@@ -23,16 +29,21 @@ from ..core import params as P
 
 
 def ros_args(scenario: str, profile: str, files: list[str], law: str, iterations: int, mode: str,
-             extra: list[str]) -> list[str]:
+             extra: list[str], extra_subscribers: int = 0, ack_recorders: int = 0) -> list[str]:
     args = ["--ros-args", "--params-file", str(P.scenario_path(scenario))]
     if profile != "tuned":
         args += ["--params-file", str(P.profile_path(profile))]
     for f in files:
         args += ["--params-file", f]
     args += ["-p", f"law:={law}", "-p", f"iterations:={iterations}", "-p", f"mode:={mode}"]
+    if extra_subscribers or ack_recorders:
+        # recorders: the first sample waits for them; those that acknowledge hold the cell too
+        args += ["-p", f"extra_subscribers:={max(extra_subscribers, ack_recorders)}",
+                 "-p", f"lockstep.acknowledgers:={1 + ack_recorders}"]
     if mode == "free_running":
-        # the watchdog runs on the wall clock, with a timeout a non-real-time host can keep
-        args += ["-p", "safety.time_base:=wall", "-p", "safety.watchdog_timeout:=0.05"]
+        # the watchdog runs on the wall clock, with a timeout a non-real-time host can keep; nobody waits
+        args += ["-p", "safety.time_base:=wall", "-p", "safety.watchdog_timeout:=0.05",
+                 "-p", "lockstep.wait:=0.0", "-p", "lockstep.phase_wait:=0.0"]
     return args + extra
 
 
@@ -46,8 +57,8 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from . import inline_loop, process
-    from .simulator_node import SimulatorNode, settle
     from .controller_node import ControllerNode, autostart
+    from .simulator_node import SimulatorNode, wait_for_peers
     from .supervisor_node import SupervisorNode
 
     rclpy.init(args=["fts_cell"] + args)
@@ -71,14 +82,15 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
         for n in (ctl, sup, sim):             # one loop, one thread: the nodes' own hot subscriptions
             for sub, handler in n.hot():
                 loop.add(sub, handler)
-        loop.tick = lambda now: min((t for t in (sim.tick(now), ctl.tick(now)) if t is not None), default=None)
-        n = sim.p["expect_subscribers"]
-        if not inline_loop.wait_for_subscribers([(sim.pub_enc, n), (sim.pub_spindle, n), (ctl.pub_cmd, 1)], ex,
-                                       sim.p["start_timeout"]):
-            print("cell: the nodes did not discover each other", file=sys.stderr)
+        def tick(now: float) -> float | None:
+            # (the supervisor's own tick only says ready before the start and acknowledges when idle: in one
+            # loop it takes every sample in the same pass, so its every-ack_every acknowledgements suffice)
+            a, b = sim.tick(now), ctl.tick(now)
+            return b if b is not None and (a is None or b < a) else a
+        loop.tick = tick
+        if not wait_for_peers(sim, ex, poll=sup.tick):
+            print("cell: the nodes (and the recorders asked for) did not discover each other", file=sys.stderr)
             return 1
-        if not sim.lockstep:
-            settle(ex)
         t0 = time.monotonic()
         sim.start()
         loop.run_until(lambda: sup.done or sim.done)
@@ -105,7 +117,8 @@ def run_separate(args: list[str], namespace: str, env: dict | None = None) -> in
     env = dict(os.environ if env is None else env)
     procs = {}
     try:
-        for name, module in (("controller", "fts_control.ros.controller_node"), ("simulator", "fts_control.ros.simulator_node")):
+        for name, module in (("controller", "fts_control.ros.controller_node"),
+                             ("simulator", "fts_control.ros.simulator_node")):
             procs[name] = subprocess.Popen([py, "-m", module] + args + ns, env=env)
         sup = subprocess.Popen([py, "-m", "fts_control.ros.supervisor_node"] + args + ns, env=env)
         procs["supervisor"] = sup
@@ -155,10 +168,16 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", default="lockstep", choices=("lockstep", "free_running"))
     ap.add_argument("--separate", action="store_true", help="three processes instead of one")
     ap.add_argument("--rate-factor", type=float, default=1.0, help="free_running: pace as a fraction of real time")
+    ap.add_argument("--extra-subscribers", type=int, default=0, metavar="N",
+                    help="the first sample waits for N more subscribers (recorders: ros2 bag record, bag_record)")
+    ap.add_argument("--ack-recorders", type=int, default=0, metavar="M",
+                    help="M of them acknowledge on `progress` (python -m fts_control.ros.bag_record --ack): "
+                         "the cell never runs more than lockstep.ack_window samples ahead of them")
     a = ap.parse_args(argv)
     try:
         args = ros_args(a.scenario, a.profile, [str(Path(f).resolve()) for f in a.params_file], a.controller,
-                        a.iterations, a.mode, ["-p", f"rate_factor:={a.rate_factor}"] + extra)
+                        a.iterations, a.mode, ["-p", f"rate_factor:={a.rate_factor}"] + extra,
+                        a.extra_subscribers, a.ack_recorders)
     except P.ParameterError as exc:
         print(f"cell: {exc}", file=sys.stderr)
         return 2

@@ -48,10 +48,11 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from ..core import params as P
-from ..core import persistence, reference
-from . import guards, parameters, process, qos, spindle_input, stamps
+from ..core import persistence
 from ..core.controller import Controller
+from ..core.guard import SourceFilter
 from ..core.safety import SafeController
+from . import guards, inline_loop, message_info, parameters, path_worker, process, qos, spindle_input, stamps
 from .wire import JointStateWire, decode
 
 ROLES = P.roles("controller")   # its own parameters and the shared ones (core.params)
@@ -64,14 +65,17 @@ class ControllerNode(LifecycleNode):
         self.callback_errors = guards.CallbackErrors()   # the loop's own, once it runs
         self.bad_boundaries = 0                          # iteration_boundary messages refused
         self.start_errors: list[str] = []
-        self.p = parameters.declare_parameters(self, ROLES, errors=self.start_errors)
+        # reconfigurable: the non-live parameters (safety limits...) are set while unconfigured, read at configure
+        self.p = parameters.declare_parameters(self, ROLES, errors=self.start_errors, reconfigurable=True)
         self.declare_parameter("autostart", True)
         self.ts_ns = int(round(float(self.p["sample_time"]) * 1e9))
 
         self.pub_cmd = self.create_publisher(JointState, "command", qos.QOS_SAMPLES)
         self.pub_state = self.create_publisher(JointState, "controller_state", qos.QOS_STATE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.QOS_DIAG)
-        self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES, raw=True)
+        # taken by the inline loop only, with the publisher's GID (the source check)
+        self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES, raw=True,
+                                                callback_group=inline_loop.InlineOnly())
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, qos.QOS_PHASE)
         self.sub_boundary = self.create_subscription(JointState, "iteration_boundary", self.on_boundary,
                                                      qos.QOS_LATCHED)
@@ -81,8 +85,12 @@ class ControllerNode(LifecycleNode):
         self.create_service(Trigger, "~/reset_learning", self._srv_reset)
         self.create_service(SetBool, "~/set_learning", self._srv_set_learning)
         self.create_service(Trigger, "~/reset_fault", self._srv_reset_fault)
-        parameters.live_parameter_guard(self, self.p, self._apply_live)
+        parameters.live_parameter_guard(self, self.p, self._apply_live, unconfigured=lambda: self.safe is None)
         self.create_timer(1.0, self.publish_diagnostics)
+        self.paths = path_worker.PathWorker(self, self._path_parsed)    # tool paths parsed off the loop
+        self.path_error = ""
+        self.src_enc: SourceFilter | None = None                        # set at configure
+        self.source_note = ""
 
         self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
         self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
@@ -98,11 +106,22 @@ class ControllerNode(LifecycleNode):
         self._last_boundary_key: tuple[int, int] | None = None
         self.loaded_iterations = 0
         self.persistence_note = ""
+        self._persistence_warn = False
         self.config_error = ""
         self._learned_seen = 0
         self._wall = False
         self._last_t_ns = 0
         self._last_wall = 0.0
+        # lockstep at the index: the announcement of the previous boundary must be here (lockstep.wait)
+        self._boundary_wait = 0.0
+        self._announced_ns = -1          # stamp of the newest announcement taken
+        self._announced_learn = True
+        self._index_ns = -1              # stamp of the previous index this node saw
+        self._theta_seen = math.nan
+        self._announcement_missing = False
+        self.late_announcements = 0      # indexes reached before the announcement (waited past lockstep.wait)
+        self.skipped_boundaries = 0      # boundaries that should have learned and did not
+        self.last_skip = ""
 
     # -- lifecycle ---------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -121,44 +140,108 @@ class ControllerNode(LifecycleNode):
         self.p.update(p)
         self.core, self.safe = core, safe
         self._wall = p["safety.time_base"] == "wall"
+        self._liveness = float(p["safety.liveness_timeout"])     # stamp time base: wall-clock liveness, s
+        self._reactivate = False
+        self.ts_ns = int(round(float(p["sample_time"]) * 1e9))
         self.spindle.max_ns = int(p["max_extrapolation"] * 1e9)
+        self.spindle.tracker.set_plausibility(self.spindle.max_ns, p["safety.stamp_follow"])
+        self._source_check(p)
+        lockstep_wait = p["lockstep.wait"] if not self._wall else 0.0     # free-running: never wait
+        self.spindle.wait = self._boundary_wait = lockstep_wait
         self._restore(p)
         self.config_error = ""
         self.get_logger().info(f"configured: law {p['law']}, scenario {p['scenario']}"
                                + (f", {self.persistence_note}" if self.persistence_note else ""))
         return TransitionCallbackReturn.SUCCESS
 
+    def _source_check(self, p: dict) -> None:
+        """Encoder samples from the drive only (safety.source_check): the GID in each message's info."""
+        self.src_enc, self.source_note = None, ""
+        mode = p["safety.source_check"]
+        if mode == "off":
+            self.source_note = "off"
+            return
+        taker = message_info.taker(self.sub_enc)
+        if not taker.available:
+            self.source_note = f"unavailable: {taker.reason}"
+            self.get_logger().warning(f"encoder source check {self.source_note}")
+            return
+        topic, drive = self.sub_enc.topic_name, self._drive_name(p["safety.drive_node"])
+
+        def publishers() -> set:
+            infos = self.get_publishers_info_by_topic(topic)
+            if mode == "node":
+                infos = [i for i in infos if f"{i.node_namespace.rstrip('/')}/{i.node_name}" == drive]
+            return {message_info.gid_key(i.endpoint_gid) for i in infos}
+        self.src_enc = SourceFilter(mode, publishers)
+        self.source_note = mode if mode == "learn" else f"node {drive}"
+
+    def _drive_name(self, name: str) -> str:
+        if name.startswith("/"):
+            return name
+        return f"{self.get_namespace().rstrip('/')}/{name}"
+
     def _restore(self, p: dict) -> None:
-        """Load the learned signal if it was learned under this configuration; keep a refused file."""
+        """Load the learned signal if it was learned under this configuration; keep a refused file.
+
+        A special file at the path (a FIFO, a device) is neither opened nor moved, and nothing is
+        saved there; a directory that does not take files is reported with the reason, now.
+        """
         self.saver = None
+        self.persistence_note = ""
+        self._persistence_warn = False
         path = p["persistence.path"]
         if not path or self.core is None:
             return
         fp = persistence.fingerprint(p, self.core.path.fingerprint)
         persistence.remove_stale_temp_files(path)
         try:
-            state = persistence.load(path, fp)
+            state = persistence.load(path, fp, persistence.u_limit(p))
+        except persistence.SpecialFileError as exc:
+            self.persistence_note = f"learned-signal file refused ({exc}); not persisted"
+            self._persistence_warn = True
+            self.get_logger().error(self.persistence_note)
+            self._learned_seen = self.core.learned
+            return
         except persistence.PersistenceError as exc:
-            kept = persistence.quarantine(path)
-            self.persistence_note = f"learned-signal file refused ({exc}); kept as {kept}, starting fresh"
+            try:
+                kept = f"kept as {persistence.quarantine(path)}"
+            except (OSError, persistence.PersistenceError) as qexc:    # e.g. the directory takes no renames
+                kept = f"not moved aside ({getattr(qexc, 'strerror', None) or qexc})"
+            self.persistence_note = f"learned-signal file refused ({exc}); {kept}, starting fresh"
+            self._persistence_warn = True
             self.get_logger().error(self.persistence_note)
             state = None
         if state is not None:
             state.apply(self.core)
             self.loaded_iterations = state.iterations
             self.persistence_note = f"resumed {state.iterations} learned iterations from {path}"
+        why = persistence.check_writable(path)
+        if why:
+            self.persistence_note = "; ".join(x for x in (self.persistence_note, why) if x)
+            self._persistence_warn = True
+            self.get_logger().error(why)
         self._learned_seen = self.core.learned
         self.saver = persistence.BackgroundSaver.from_params(p, fp)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         if self.safe is None:
             return TransitionCallbackReturn.FAILURE
+        if self._reactivate:                         # the stamps went on while off: re-arm, re-enter bumplessly
+            self.safe.reactivate()
+        self._reactivate = False
         self.active = True
-        self.get_logger().info("active: output on")
+        if self.safe.faulted:                        # lifecycle active, output held at the safe voltage
+            self.get_logger().error(f"active, but the output stays at the safe voltage: fault latched "
+                                    f"({self.safe.fault_reason}); ~/reset_fault")
+        else:
+            self.get_logger().info("active: output on")
+        self.publish_diagnostics()
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False                          # samples now ramp to the safe voltage
+        self._reactivate = True
         self.get_logger().info(f"inactive: output ramps to {self.p['safety.safe_voltage']} V")
         return super().on_deactivate(state)
 
@@ -189,7 +272,11 @@ class ControllerNode(LifecycleNode):
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)
 
-    def on_encoder(self, raw: bytes) -> None:
+    @inline_loop.with_message_info
+    def on_encoder(self, raw: bytes, info: Any = None) -> None:
+        src = self.src_enc
+        if src is not None and info is not None and not src.allows(info.gid):
+            return                                   # not the drive: dropped unanswered (counted)
         got = self._enc.unpack(raw)
         if got is not None:
             t_ns, y = got[0], got[1][0]
@@ -201,19 +288,34 @@ class ControllerNode(LifecycleNode):
         if safe is None:                             # not configured: no output of ours
             return
         now = time.monotonic() if self._wall else t_ns * 1e-9
-        self._last_t_ns, self._last_wall = t_ns, time.monotonic()
+        # a stamp off the stream (safety.stamp_window) waits for no phase and moves no index: the guard judges it
+        plausible = safe.guard.plausible(t_ns)
+        if plausible:
+            self._last_t_ns, self._last_wall = t_ns, time.monotonic()
         core = self.core
         if not self.active:                          # inactive: ramp to the safe voltage, hold it
             self._publish(t_ns, core.yd, safe.ramp_to_safe())
             return
-        theta = self.spindle.theta_at(t_ns)
+        theta = self.spindle.theta_at(t_ns) if plausible else self.spindle.tracker.peek(t_ns, self.spindle.max_ns)
+        index = False
         if theta is None:
             # no angle, no reference: the guard rejects it (held output), the watchdog counts time
-            self.no_phase += 1
+            self.no_phase += plausible               # (one stamped off the stream is counted for its stamp)
             theta = float("nan")
+        elif plausible:
+            index = theta < self._theta_seen - math.pi
+            self._theta_seen = theta
+            if index:
+                self._at_index(t_ns)
+        learned_before, expect = core.learned, index and self._should_learn()
+        accepted = safe.guard.accepted
         u = safe.step(y, theta, self.spindle.omega, t_ns, now)
+        if src is not None and src.pending and info is not None and safe.guard.accepted > accepted:
+            src.learn(info.gid)                      # the first accepted sample's publisher is the drive
         self._publish(t_ns, core.yd, u)
         self.samples += 1
+        if expect and core.learned == learned_before:
+            self._skipped(t_ns)
         if core.learned != self._learned_seen:       # a boundary learned: save it (worker thread)
             self._learned_seen = core.learned
             if self.saver is not None:
@@ -222,11 +324,48 @@ class ControllerNode(LifecycleNode):
         if self.samples % self.state_div == 0:
             self._publish_state(t_ns)
 
+    def _at_index(self, t_ns: int) -> None:
+        """A spindle index: in lockstep, the announcement of the previous boundary is taken before it."""
+        need, self._index_ns = self._index_ns, t_ns
+        self._announcement_missing = self._announced_ns < need
+        if self._boundary_wait <= 0.0 or not self._announcement_missing:
+            return
+        sub = self.sub_boundary
+        deadline = time.monotonic() + self._boundary_wait
+        while self._announced_ns < need:
+            got = sub.handle.take_message(sub.msg_type, sub.raw)    # the executor serves it every 20 ms
+            if got is not None:
+                self.on_boundary(got[0])
+                self._announcement_missing = self._announced_ns < need
+                continue
+            left = deadline - time.monotonic()
+            if left <= 0.0 or sub.get_publisher_count() == 0:        # too late, or no supervisor at all
+                self.late_announcements += 1
+                return
+            spindle_input.wait_one(sub, self.context, min(left, 0.01))
+
+    def _should_learn(self) -> bool:
+        """The next boundary should learn: a learning law, learning on (or paused by the safety layer for
+        lost samples), no fault, and the supervisor has announced boundaries with learn = 1."""
+        core, safe = self.core, self.safe
+        on = core.learning or bool(getattr(safe, "_learning_before", None))
+        return core.ilc is not None and on and not safe.faulted and self._announced_learn and self._announced_ns >= 0
+
+    def _skipped(self, t_ns: int) -> None:
+        why = ("the supervisor's announcement of the previous boundary had not come" if self._announcement_missing
+               else "samples lost or rejected in the iteration, or the trace was unusable")
+        self.skipped_boundaries += 1
+        self.last_skip = f"boundary {self.core.boundaries} at t = {t_ns * 1e-9:.4f} s: {why}"
+        self.get_logger().warning(f"learning skipped at {self.last_skip}")
+        self.publish_diagnostics()
+
     def tick(self, now: float) -> float | None:
         """Wall time base: drive the watchdog when samples stop, and publish its ramp."""
         safe = self.safe
-        if not self._wall or safe is None or not self.active or self.samples == 0:
+        if safe is None or not self.active or self.samples == 0:
             return None
+        if not self._wall:
+            return self._liveness_tick(now, safe)
         if now - self._last_wall > safe.watchdog_timeout:
             u = safe.tick(now)
             if safe.faulted:
@@ -235,6 +374,27 @@ class ControllerNode(LifecycleNode):
                 self._publish(t_ns, self.core.yd, u)
                 self._last_t_ns, self._last_wall = t_ns, now
         return safe.watchdog_timeout
+
+    def _liveness_tick(self, now: float, safe: Any) -> float | None:
+        """Stamp time base: no encoder sample for ``safety.liveness_timeout`` of wall clock latches a fault
+        (the stamps cannot tell: none come) and the output ramps to the safe voltage in real time."""
+        lt = self._liveness
+        if lt <= 0.0:
+            return None
+        idle = now - self._last_wall
+        if idle <= lt:
+            return lt - idle
+        t_s = self._last_t_ns * 1e-9 + idle          # where the stream's clock would be
+        if not safe.faulted:
+            safe.watchdog.trip(f"stale: no encoder sample for {idle:.3g} s of wall clock (safety.liveness_timeout "
+                               f"{lt:g} s, time base stamp)", t_s)
+            self.get_logger().error(f"FAULT: {safe.fault_reason}; output ramps to {safe.safe_voltage} V")
+            self.publish_diagnostics()
+        if abs(safe.u - safe.safe_voltage) > 0.0:
+            u = safe.tick(t_s)
+            self._publish(self._last_t_ns + int(idle * 1e9) // self.ts_ns * self.ts_ns, self.core.yd, u)
+            return self.ts_ns * 1e-9
+        return lt
 
     def _publish(self, t_ns: int, yd: float, u: float) -> None:
         self.pub_cmd.publish(self._cmd.pack(t_ns, (yd, u)))
@@ -264,18 +424,26 @@ class ControllerNode(LifecycleNode):
                                       "the supervisor restarted, following it")
         self._last_boundary_key = key
         self.last_boundary = n
+        self._announced_ns = key[1]
+        self._announced_learn = values.get("learn", 1.0) > 0.5
         if values.get("learn", 1.0) > 0.5:
             self.core.arm()
 
     def on_active_path(self, msg: String) -> None:
-        """The supervisor switches a tool path in: it takes effect at our next spindle index."""
+        """The supervisor switches a tool path in: parsed on a worker, it takes effect at the index after that."""
         if self.core is None:
             return
-        try:
-            path, _ = reference.from_spec(msg.data, self.p)
-        except ValueError as exc:
-            self.get_logger().error(f"tool path refused: {exc}")
+        self.paths.submit(msg.data, self.p)
+
+    def _path_parsed(self, result, error: str) -> None:
+        """The worker is done (in the executor's thread): request the switch at the next spindle index."""
+        self.path_error = error
+        if error:
+            self.get_logger().error(f"tool path refused: {error}")
             return
+        if self.core is None:
+            return
+        path, _ = result
         self.core.request_path(path)
         self.get_logger().info(f"tool path {path.fingerprint[:60]} switches in at the next index")
 
@@ -313,8 +481,11 @@ class ControllerNode(LifecycleNode):
             response.success, response.message = False, "not configured"
             return response
         reason = self.safe.fault_reason
-        response.success = self.safe.reset_fault()
-        response.message = f"fault reset ({reason})" if response.success else "no fault latched"
+        mono = time.monotonic()
+        now = mono if self._wall else (self._last_t_ns * 1e-9 + mono - self._last_wall if self.samples else None)
+        response.success = self.safe.reset_fault(now)
+        response.message = (f"fault reset ({reason})" if response.success
+                            else f"refused: {self.safe.last_refusal}" + (f" (fault: {reason})" if reason else ""))
         self.get_logger().warning(response.message)
         self.publish_diagnostics()
         return response
@@ -331,10 +502,17 @@ class ControllerNode(LifecycleNode):
                   "eta_hat": f"{c.eta_hat:.6g}", "samples_without_phase": self.no_phase,
                   "u_V": f"{s['u']:.5f}", "rejected_inputs": s["rejected"], "held": s["held"],
                   "limited": s["limited"], "faults": s["faults"], "state": s["state"],
-                  "fault_reason": s["fault_reason"] or "", "persistence": self.persistence_note}
+                  "fault_reason": s["fault_reason"] or "", "persistence": self.persistence_note,
+                  "output_on": self.active and not self.safe.faulted,
+                  "following_error_trips": s["following_error_trips"], "saturation_trips": s["saturation_trips"],
+                  "max_following_error_um": f"{s['max_following_error'] * 1e6:.4g}", "reentries": s["reentries"],
+                  "rebases_on_limit": s["rebases_on_limit"], "refused_ilc_updates": s["refused_ilc_updates"]}
         values.update({f"rejected.{k}": v for k, v in s["rejected_by"].items() if v})
         if self.bad_boundaries:
             values["refused.iteration_boundary"] = self.bad_boundaries
+        values.update(self._input_values())
+        values.update(skipped_boundaries=self.skipped_boundaries, late_announcements=self.late_announcements,
+                      last_skip=self.last_skip, **self.spindle.summary())
         if self.callback_errors.total:
             values["callback_errors"] = self.callback_errors.summary()
             values["last_callback_error"] = self.callback_errors.last
@@ -346,12 +524,46 @@ class ControllerNode(LifecycleNode):
             level, msg = DiagnosticStatus.ERROR, f"FAULT (latched): {s['fault_reason']}"
         elif self.callback_errors.total:
             level, msg = DiagnosticStatus.WARN, f"{self.callback_errors.total} messages or calls refused by an error"
-        elif s["rejected"] or self.no_phase or (self.saver is not None and self.saver.last_error is not None):
-            level, msg = DiagnosticStatus.WARN, f"{s['rejected']} bad inputs rejected"
+        elif self.skipped_boundaries:
+            level, msg = DiagnosticStatus.WARN, (f"{self.skipped_boundaries} boundaries did not learn "
+                                                 f"(last: {self.last_skip})")
+        elif self.spindle.late or self.spindle.timeouts:
+            level, msg = DiagnosticStatus.WARN, (f"{self.spindle.late} phase messages came after the sample they "
+                                                 f"cover, {self.spindle.timeouts} waits timed out")
+        elif self._persistence_problem():
+            level, msg = DiagnosticStatus.WARN, f"persistence: {self._persistence_problem()}"
+        elif s["rejected"] or self.no_phase or self.src_enc is not None and self.src_enc.rejected:
+            level, msg = DiagnosticStatus.WARN, (f"{s['rejected']} bad inputs rejected"
+                                                 + (f", {self.src_enc.rejected} samples from another publisher "
+                                                    "than the drive dropped" if self.src_enc is not None
+                                                    and self.src_enc.rejected else ""))
         else:
             level, msg = DiagnosticStatus.OK, "active" if self.active else "inactive (safe voltage)"
         return DiagnosticStatus(level=level, name=name, message=msg, hardware_id="fts_control",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def _input_values(self) -> dict:
+        """What was refused on the way in besides the guard's reasons: source, stamp jumps, tool paths."""
+        out: dict = {"source_check": self.source_note}
+        src = self.src_enc
+        if src is not None:
+            out.update({"rejected.source": src.rejected, "drive_publishers": len(src.known),
+                        "drive_relearned": src.relearned})
+        g, tr = self.safe.guard, self.spindle.tracker
+        out.update(stamp_jumps_followed=g.jumps.followed, phase_jumps_followed=tr.followed,
+                   phase_rejected_old=tr.rejected_old, phase_rejected_implausible=tr.rejected_jump)
+        out["tool_paths_parsed"] = self.paths.parsed
+        if self.path_error:
+            out["tool_path_error"] = self.path_error
+        if self.paths.pending:
+            out["tool_path_parsing"] = True
+        return out
+
+    def _persistence_problem(self) -> str:
+        """Why the learned signal is not (being) persisted as configured, "" if it is."""
+        if self.saver is not None and self.saver.last_error is not None:
+            return f"save failed: {self.saver.last_error}"
+        return self.persistence_note if self._persistence_warn else ""
 
     def publish_diagnostics(self) -> None:
         self.pub_diag.publish(DiagnosticArray(status=[self.status()]))

@@ -19,6 +19,11 @@ PyPI wheels, Jazzy): ``rclpy.impl.implementation_singleton.rclpy_implementation.
 ``clear_entities``, ``add_subscription``, ``wait(ns)``), ``Subscription.handle.take_message(
 msg_type, raw)`` returning ``(msg, info)`` or None, and ``Subscription.raw``/``msg_type``.
 A new rclpy that changes them breaks this module only; ``test/node`` fails at once.
+
+**Message info**: a handler marked :func:`with_message_info` gets ``(raw, info)``, ``info`` being the
+subscription's :class:`~fts_control.ros.message_info.InfoTaker` (``info.gid``: the publisher of that
+message), for a raw subscription; put such subscriptions in an :class:`InlineOnly` callback group, so
+that the executor never takes one of their messages without the info.
 """
 from __future__ import annotations
 
@@ -26,10 +31,31 @@ import time
 from typing import Any, Callable, Iterable
 
 import rclpy
+from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+from . import message_info
 from .guards import CallbackErrors
+
+
+def with_message_info(handler: Callable) -> Callable:
+    """Mark a hot handler that takes ``(raw, info)``: the loop passes the message info (see the module)."""
+    handler.wants_message_info = True
+    return handler
+
+
+class InlineOnly(CallbackGroup):
+    """A callback group the executor never waits on nor takes from: its subscriptions are the inline loop's."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
 
 
 class InlineLoop:
@@ -50,7 +76,7 @@ class InlineLoop:
         self.executor = executor
         self.context = context or rclpy.get_default_context()
         self.service_period = service_period
-        self._subs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._subs: list[tuple[Any, Callable[..., None], Any]] = []
         self._ws = None
         self.tick: Callable[[float], float | None] | None = None   # returns seconds until next deadline
         #: a reader off the critical path (the supervisor) wakes at most this often, taking a batch
@@ -58,8 +84,10 @@ class InlineLoop:
         self.min_period = 0.0
         self.errors = CallbackErrors(log)
 
-    def add(self, sub, handler: Callable[[Any], None]) -> None:
-        self._subs.append((sub, handler))
+    def add(self, sub, handler: Callable[..., None]) -> None:
+        """Take ``sub``'s messages inline; a handler marked :func:`with_message_info` also gets their info."""
+        info = message_info.taker(sub) if getattr(handler, "wants_message_info", False) else None
+        self._subs.append((sub, handler, info))
         self._ws = None
 
     def _waitset(self):
@@ -71,11 +99,14 @@ class InlineLoop:
         """Wait up to ``timeout_s`` for hot messages and handle all that are there; returns how many."""
         ws = self._waitset()
         ws.clear_entities()
-        for sub, _ in self._subs:
+        for sub, _, _ in self._subs:
             ws.add_subscription(sub.handle)
         ws.wait(int(timeout_s * 1e9) if timeout_s > 0 else 0)
         n = 0
-        for sub, handler in self._subs:
+        for sub, handler, info in self._subs:
+            if info is not None:
+                n += self._take_with_info(sub, handler, info)
+                continue
             handle, mtype, raw = sub.handle, sub.msg_type, sub.raw
             while True:
                 got = handle.take_message(mtype, raw)
@@ -87,6 +118,18 @@ class InlineLoop:
                     self._caught(sub.topic_name, exc)
                 n += 1
         return n
+
+    def _take_with_info(self, sub, handler: Callable[..., None], info) -> int:
+        take, n = info.take, 0
+        while True:
+            raw = take()
+            if raw is None:
+                return n
+            try:
+                handler(raw, info)
+            except Exception as exc:
+                self._caught(sub.topic_name, exc)
+            n += 1
 
     def run_until(self, done: Callable[[], bool], max_wait: float = 0.05) -> None:
         """Run until ``done()`` or the context shuts down (SIGINT): then return quietly."""

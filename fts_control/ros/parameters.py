@@ -3,6 +3,12 @@
 Each parameter is declared with its description, range and read-only flag (``ros2 param
 describe`` shows them); ``ros2 param set`` is validated against the same table and refused
 with the reason, so a node never runs with a value the offline experiment would reject.
+
+Live parameters (``Spec.live``: gains, ``persistence.save_period``, ``spindle.rpm``) are taken while
+running.  Every other parameter is fixed while the node runs: a plain node declares it read-only;
+a lifecycle node that re-reads its parameters at configure (the controller: ``reconfigurable``)
+accepts it only while unconfigured, so the safety limits change only through a reconfigure
+(deactivate, cleanup, set, configure, activate), and a refusal names that way.
 """
 from __future__ import annotations
 
@@ -14,9 +20,11 @@ from rclpy.node import Node
 from ..core import params as P
 
 
-def _descriptor(spec: P.Spec) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=f"{spec.description}; allowed {spec.range_text()}",
-                            read_only=not spec.live)
+def _descriptor(spec: P.Spec, reconfigurable: bool = False) -> ParameterDescriptor:
+    when = "live" if spec.live else ("set while unconfigured, taken at configure" if reconfigurable
+                                     else "fixed at start-up")
+    d = ParameterDescriptor(description=f"{spec.description}; allowed {spec.range_text()}; {when}",
+                            read_only=not (spec.live or reconfigurable))
     if spec.kind is float and spec.lo is not None and spec.hi is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)]
     elif spec.kind is int and spec.lo is not None and spec.hi is not None:
@@ -26,8 +34,12 @@ def _descriptor(spec: P.Spec) -> ParameterDescriptor:
     return d
 
 
-def declare_parameters(node: Node, roles: Iterable[str], errors: list[str] | None = None) -> dict[str, Any]:
+def declare_parameters(node: Node, roles: Iterable[str], errors: list[str] | None = None,
+                       reconfigurable: bool = False) -> dict[str, Any]:
     """Declare every parameter of these roles from the one table (fts_control.core.params).
+
+    ``reconfigurable``: a lifecycle node that reads its parameters again at configure; its
+    non-live parameters are not read-only to ROS (see :func:`live_parameter_guard`).
 
     Returns the validated values.  An override (``--params-file``, ``-p``) that is out of
     range or mistyped raises ParameterError naming the parameter and its allowed range;
@@ -41,10 +53,11 @@ def declare_parameters(node: Node, roles: Iterable[str], errors: list[str] | Non
         if spec.node not in roles:
             continue
         try:
-            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec, reconfigurable))
         except Exception as exc:  # InvalidParameterValueException / InvalidParameterTypeException
             faults.append(f"parameter '{spec.name}': {exc}; allowed {spec.range_text()} ({spec.description})")
-            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec), ignore_override=True)
+            param = node.declare_parameter(spec.name, spec.default, _descriptor(spec, reconfigurable),
+                                           ignore_override=True)
         value = param.value
         values[spec.name] = list(value) if spec.kind is list else value
     node._fts_declared = set(values)   # the rules between parameters apply among these
@@ -73,8 +86,13 @@ def current_values(node: Node, roles: Iterable[str]) -> dict[str, Any]:
 
 
 def live_parameter_guard(node: Node, current: dict[str, Any],
-                         apply: Callable[[dict[str, Any]], None]) -> None:
-    """Validate every ``ros2 param set`` against the table; refuse with the reason, else apply."""
+                         apply: Callable[[dict[str, Any]], None],
+                         unconfigured: Callable[[], bool] | None = None) -> None:
+    """Validate every ``ros2 param set`` against the table; refuse with the reason, else apply.
+
+    ``unconfigured`` (a lifecycle node declared ``reconfigurable``): while it returns True, the
+    non-live parameters are accepted too (validated; taken at the next configure).
+    """
 
     def on_set(parameters) -> SetParametersResult:
         proposed = dict(current)
@@ -82,7 +100,11 @@ def live_parameter_guard(node: Node, current: dict[str, Any],
             spec = P.SPEC_BY_NAME.get(prm.name)
             if spec is None:
                 continue    # a ROS-side parameter (use_sim_time ...)
-            if not spec.live:
+            if not spec.live and unconfigured is not None and not unconfigured():
+                return SetParametersResult(successful=False, reason=(
+                    f"'{prm.name}' is not live: it changes only through a lifecycle reconfigure "
+                    "(deactivate, cleanup, set it, configure, activate)"))
+            if not spec.live and unconfigured is None:
                 return SetParametersResult(successful=False, reason=f"'{prm.name}' is fixed at start-up "
                                            "(restart the node to change it)")
             value = list(prm.value) if spec.kind is list else prm.value

@@ -7,8 +7,12 @@ Publishes ``encoder`` (every sample), ``spindle`` (every ``spindle_divider``),
 ``/diagnostics``; takes ``command``.  Modes:
 
 * ``lockstep`` (default): sample k+1 goes out only after the command for sample k
-  came back, so the result does not depend on transport speed and equals the
-  offline experiment's;
+  came back *and* no acknowledger on ``progress`` (the supervisor; a recorder started
+  with ``--ack``) is more than ``lockstep.ack_window`` samples behind: the result does
+  not depend on transport speed or load and equals the offline experiment's, and a
+  lagging reader slows the cell instead of losing samples.  An acknowledger that
+  leaves (``-2``) or whose process is gone from the graph no longer holds the cell;
+  one that joins (``-1``) is counted from the sample it can first take;
 * ``free_running``: paced by the wall clock at 1/sample_time; a command that is not
   there at its sample's deadline is counted missing (the last one is held, as a
   DAC does), one arriving after it counted late; the achieved rate is reported.
@@ -17,6 +21,7 @@ The node is a thin shell: the maths is :class:`fts_sim.plant.FtsPlant`.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Any
@@ -28,10 +33,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ..core import params as P
-from . import inline_loop, parameters, process, qos, stamps
-from .wire import JointStateWire, decode
 from fts_sim.plant import FtsPlant
+
+from ..core import params as P
+from . import parameters, process, qos, stamps
+from .wire import JointStateWire, decode
 
 
 class SimulatorNode(Node):
@@ -44,12 +50,15 @@ class SimulatorNode(Node):
         self.spindle_div = self.p["spindle_divider"]
         self.clock_div = self.p["clock_divider"]
         self.max_samples = self.p["max_samples"]
+        self.ack_window = self.p["lockstep.ack_window"] if self.lockstep else 0
+        self.n_ackers = self.p["lockstep.acknowledgers"] if self.ack_window else 0
 
         self.pub_enc = self.create_publisher(JointState, "encoder", qos.QOS_SAMPLES)
         self.pub_spindle = self.create_publisher(JointState, "spindle", qos.QOS_PHASE)
         self.pub_clock = self.create_publisher(Clock, "/clock", qos.QOS_CLOCK)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.QOS_DIAG)
         self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, qos.QOS_SAMPLES, raw=True)
+        self.sub_progress = self.create_subscription(JointState, "progress", self.on_progress, qos.QOS_PROGRESS)
         self.create_service(Trigger, "~/stop", self._srv_stop)
         self.create_timer(1.0, self.publish_diagnostics)
         parameters.live_parameter_guard(self, self.p, self._apply_live)
@@ -73,6 +82,15 @@ class SimulatorNode(Node):
         self._wall_start = 0.0
         self._sent_at = 0.0
         self.resent = 0            # lockstep re-publications of an unanswered sample
+        # lockstep credit: acknowledger -> last sample it took (every earlier one too)
+        self.acked: dict[str, int] = {}
+        self._min_acked = -1
+        self._held = False         # command k applied, sample k+1 held back for credit
+        self._held_since = 0.0
+        self.credit_waits = 0      # times the cell waited for an acknowledger
+        self.credit_wait_s = 0.0   # wall time spent waiting for them
+        self.ackers_lost = 0       # acknowledgers dropped: gone from the graph without saying so
+        self._last_graph_check = 0.0
 
     # -- per sample ---------------------------------------------------------------
     def publish_sample(self) -> None:
@@ -80,18 +98,19 @@ class SimulatorNode(Node):
         k = plant.k
         self.k = k
         t_ns = k * self.ts_ns
-        # the encoder goes first: it is what the controller answers; the slower topics follow
-        # (receivers extrapolate the phase from the previous spindle message, exact at constant speed)
-        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
-        self.pub_enc.publish(self._enc_bytes)
-        self._sent_at = time.monotonic()
-        sp = plant.spindle
         if k % self.spindle_div == 0:
+            # the phase message of this stamp goes just before its encoder sample: a receiver that
+            # drains the spindle subscription before deciding sample k has it (and waits for it in
+            # lockstep when the stream's period says it is due)
+            sp = plant.spindle
             m = self._spd
             stamps.set_stamp(m.header.stamp, t_ns)
             m.position[0] = sp.theta
             m.velocity[0] = sp.omega
             self.pub_spindle.publish(m)
+        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
+        self.pub_enc.publish(self._enc_bytes)
+        self._sent_at = time.monotonic()
         if k % self.clock_div == 0:
             stamps.set_stamp(self._clk.clock, t_ns)
             self.pub_clock.publish(self._clk)
@@ -119,6 +138,9 @@ class SimulatorNode(Node):
             if self.max_samples and self.plant.k >= self.max_samples:
                 self.stopped = True
                 return
+            if self.ack_window and self.acked and self.plant.k - self._min_acked > self.ack_window:
+                self._hold()                 # an acknowledger is a window behind: wait for its credit
+                return
             self.publish_sample()
         else:
             if k <= self._newest_cmd or k > self.k:
@@ -130,6 +152,62 @@ class SimulatorNode(Node):
             self._got_command_for = k
             self.u_last = u
 
+    # -- lockstep credit ------------------------------------------------------------
+    def on_progress(self, msg: JointState) -> None:
+        """An acknowledgement: ``frame_id`` has taken every encoder sample up to ``position[0]``."""
+        who = msg.header.frame_id
+        if not who or not len(msg.position):
+            return
+        k = msg.position[0]
+        if not math.isfinite(k):
+            return
+        k = int(k)
+        if k == -2:                               # leaving: it no longer holds the cell
+            if self.acked.pop(who, None) is not None:
+                self.get_logger().info(f"acknowledger {who} left")
+        elif k < 0:                               # ready: counted from the next sample it can take
+            if who not in self.acked:
+                self.acked[who] = self.k
+                if self.started:
+                    self.get_logger().info(f"acknowledger {who} joined at sample {self.k + 1}")
+        elif who in self.acked:
+            if k > self.acked[who]:
+                self.acked[who] = k
+        else:
+            self.acked[who] = k
+        self._update_credit()
+
+    def _update_credit(self) -> None:
+        self._min_acked = min(self.acked.values()) if self.acked else -1
+        if self._held and (not self.acked or self.plant.k - self._min_acked <= self.ack_window):
+            self._held = False
+            self.credit_wait_s += time.monotonic() - self._held_since
+            if not self.stopped:
+                self.publish_sample()
+
+    def _hold(self) -> None:
+        self._held = True
+        self._held_since = time.monotonic()
+        self.credit_waits += 1
+
+    def _drop_vanished_acknowledgers(self, now: float) -> None:
+        """Held for long: an acknowledger whose process left the graph (killed) no longer holds the cell."""
+        if now - self._last_graph_check < 1.0:
+            return
+        self._last_graph_check = now
+        alive = self.sub_progress.get_publisher_count()
+        while len(self.acked) > alive:
+            who = min(self.acked, key=self.acked.get)
+            del self.acked[who]
+            self.ackers_lost += 1
+            self.get_logger().warning(f"acknowledger {who} is gone (no progress publisher left for it): "
+                                      "the cell no longer waits for it")
+        self._update_credit()
+
+    def ready(self) -> bool:
+        """The acknowledgers the run waits for have said they are ready."""
+        return len(self.acked) >= self.n_ackers
+
     def tick(self, now: float) -> float | None:
         """Free-running pacing: publish every sample whose wall time has come; seconds to the next.
 
@@ -139,16 +217,17 @@ class SimulatorNode(Node):
         if not self.started or self.stopped:
             return None
         if self.lockstep:
+            if self._held:
+                if now - self._held_since >= 1.0:
+                    self._drop_vanished_acknowledgers(now)
+                return 0.05
             rs = self.p["resend_timeout"]
             if not rs:
                 return None
             if now - self._sent_at >= rs:
-                sp = self.plant.spindle
-                m = self._spd
-                stamps.set_stamp(m.header.stamp, self.k * self.ts_ns)
-                m.position[0] = sp.theta
-                m.velocity[0] = sp.omega
-                self.pub_spindle.publish(m)
+                # the last phase message as it was (same stamp: a receiver that has it drops the copy; a
+                # restarted controller extrapolates from it as from the original), then the same sample
+                self.pub_spindle.publish(self._spd)
                 self.pub_enc.publish(self._enc_bytes)  # the same sample, the same reading
                 self.resent += 1
                 self._sent_at = now
@@ -175,8 +254,8 @@ class SimulatorNode(Node):
         return self.stopped
 
     def hot(self) -> list:
-        """Subscriptions taken inline, every sample."""
-        return [(self.sub_cmd, self.on_command)]
+        """Subscriptions taken inline, every sample (the acknowledgements release a held sample)."""
+        return [(self.sub_cmd, self.on_command)] + ([(self.sub_progress, self.on_progress)] if self.ack_window else [])
 
     # -- slow path ----------------------------------------------------------------
     def rate(self) -> float:
@@ -186,15 +265,24 @@ class SimulatorNode(Node):
     def status(self) -> DiagnosticStatus:
         level = DiagnosticStatus.OK
         msg = "running" if self.started and not self.stopped else ("stopped" if self.stopped else "waiting for peers")
+        if self._held:
+            msg += f", waiting for an acknowledger ({time.monotonic() - self._held_since:.1f} s)"
+        if self.ackers_lost:
+            level = DiagnosticStatus.WARN
+            msg += f", {self.ackers_lost} acknowledgers lost"
         if not self.lockstep and (self.missing_commands or self.late_commands):
             level = DiagnosticStatus.WARN
             msg += f", {self.missing_commands} missing / {self.late_commands} late commands"
         values = {"mode": self.p["mode"], "scenario": self.p["scenario"], "samples": self.plant.k,
                   "sim_time_s": f"{self.plant.t:.4f}", "rate_samples_per_s": f"{self.rate():.0f}",
                   "late_commands": self.late_commands, "missing_commands": self.missing_commands,
-                  "stale_commands": self.stale_commands, "resent_samples": self.resent}
+                  "stale_commands": self.stale_commands, "resent_samples": self.resent,
+                  "ack_window": self.ack_window, "acknowledgers": ",".join(sorted(self.acked)),
+                  "slowest_acknowledged": self._min_acked, "credit_waits": self.credit_waits,
+                  "credit_wait_s": f"{self.credit_wait_s:.3f}", "acknowledgers_lost": self.ackers_lost}
         return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}", message=msg,
-                                hardware_id="fts_sim", values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+                                hardware_id="fts_sim",
+                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
     def publish_diagnostics(self) -> None:
         arr = DiagnosticArray(status=[self.status()])
@@ -221,16 +309,47 @@ def settle(ex, seconds: float = 1.0) -> None:
         ex.spin_once(timeout_sec=0.02)
 
 
+def peers_ready(node: SimulatorNode, others: int = 0) -> bool:
+    """Everyone the first sample waits for is there: subscribers of the per-sample topics (the cell's
+    ``expect_subscribers`` plus ``extra_subscribers``, e.g. a recorder), in lockstep a command publisher
+    and the ready acknowledgers.  ``others``: subscribers of the cell in this process (composed)."""
+    extra = node.p["extra_subscribers"]
+    n = node.p["expect_subscribers"] + extra
+    if node.pub_enc.get_subscription_count() < n or node.pub_spindle.get_subscription_count() < n:
+        return False
+    if extra:
+        # a recorder records the controller's topics too: it must be there before the first command
+        if (node.pub_clock.get_subscription_count() < extra or node.count_subscribers("command") < 1 + extra
+                or node.count_subscribers("controller_state") < extra):
+            return False
+    if node.lockstep and (node.sub_cmd.get_publisher_count() < 1 or not node.ready()):
+        return False
+    return True
+
+
+def wait_for_peers(node: SimulatorNode, ex, poll=None) -> bool:
+    """Spin ``ex`` until :func:`peers_ready` (``poll(now)`` is called each round: a composed supervisor's
+    hello); then, with a recorder, a short settle so its readers finish matching the other writers."""
+    t_end = time.monotonic() + node.p["start_timeout"]
+    while not peers_ready(node):
+        if time.monotonic() > t_end or not rclpy.ok():
+            return False
+        ex.spin_once(timeout_sec=0.02)
+        if poll is not None:
+            poll(time.monotonic())
+    if node.p["extra_subscribers"] or not node.lockstep:
+        # the graph shows a recorder's readers before the controller's writers have matched them: give
+        # them time (an acknowledging recorder says ready only once matched: bag_record --ack)
+        settle(ex, 2.0 if node.p["extra_subscribers"] else 1.0)
+    return True
+
+
 def _wait_for_peers(node: SimulatorNode, ex) -> int | None:
-    n = node.p["expect_subscribers"]
-    if not inline_loop.wait_for_subscribers([(node.pub_enc, n), (node.pub_spindle, n)], ex, node.p["start_timeout"]):
-        node.get_logger().error("peers did not appear: no start")
+    if not wait_for_peers(node, ex):
+        node.get_logger().error(f"peers did not appear within start_timeout: no start "
+                                f"({node.pub_enc.get_subscription_count()} encoder subscribers, "
+                                f"{len(node.acked)} of {node.n_ackers} acknowledgers)")
         return 1
-    if node.lockstep:
-        while node.sub_cmd.get_publisher_count() < 1 and rclpy.ok():
-            ex.spin_once(timeout_sec=0.02)
-    else:
-        settle(ex)
     node.start()
     return None
 
@@ -239,7 +358,8 @@ def _report(node: SimulatorNode, ex) -> None:
     node.publish_diagnostics()
     node.get_logger().info(f"done: {node.plant.k} samples, {node.rate():.0f} samples/s, "
                            f"{node.missing_commands} missing, {node.late_commands} late, "
-                           f"{node.stale_commands} stale commands")
+                           f"{node.stale_commands} stale commands, waited {node.credit_wait_s:.2f} s "
+                           f"for acknowledgers ({node.credit_waits} times)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,13 +15,24 @@
   when the encoder message carries it; publishes them on ``metrics`` (JointState:
   named numeric fields that plot in PlotJuggler / rqt_plot) and ``/diagnostics``;
   prints and logs one line per iteration.
+* Lockstep credit: it acknowledges on ``progress`` the last encoder sample it has taken
+  (every ``lockstep.ack_every`` samples, and whenever it has caught up), so the simulator
+  never runs more than ``lockstep.ack_window`` samples ahead of it: a lagging supervisor
+  slows the cell instead of losing samples.  It says ``-1`` (ready) until its first sample
+  and ``-2`` when it leaves.
+* Nothing is lost silently: an iteration with lost samples, samples without phase or late
+  phase messages, and a boundary the controller reports it did not learn (its
+  ``/diagnostics``) get a ``!`` line under their row of the table, a WARN log line and WARN
+  on ``/diagnostics``.
 * After ``iterations`` (or on convergence) it stops the run (calls the simulator's
   ``~/stop`` and exits), freezes learning, or continues (``on_done``).
 """
 from __future__ import annotations
 
 import math
+import os
 import sys
+import time
 from typing import Any
 
 import rclpy
@@ -34,8 +45,9 @@ from std_srvs.srv import SetBool, Trigger
 
 from ..core import params as P
 from ..core import reference
-from . import parameters, process, qos, spindle_input, stamps
+from ..core.guard import StampFilter
 from ..core.metrics import ErrorAccumulator, IterationMetrics, header, row
+from . import parameters, path_worker, process, qos, spindle_input, stamps
 from .wire import JointStateWire, decode
 
 PI = math.pi
@@ -58,13 +70,31 @@ class SupervisorNode(Node):
         self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES, raw=True)
         self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, qos.QOS_PHASE)
-        self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
+        self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"],
+                                                  wait=self.p["lockstep.phase_wait"])
+        # one message stamped far off must not become the stream's phase or sample count (safety.stamp_*)
+        self.spindle.tracker.set_plausibility(self.spindle.max_ns, self.p["safety.stamp_follow"])
+        self.enc_stamps = StampFilter(int(round(self.p["safety.stamp_window"] * 1e9)), self.p["safety.stamp_follow"])
+        # lockstep credit: the last sample taken, acknowledged on `progress`
+        self.pub_progress = self.create_publisher(JointState, "progress", qos.QOS_PROGRESS)
+        self._progress = JointState(name=["taken"], position=[-1.0])
+        self._progress.header.frame_id = f"{self.get_fully_qualified_name()}@{os.getpid()}"
+        self.ack_every = self.p["lockstep.ack_every"]
+        self._acked_k = -1
+        self._ack_wall = 0.0
+        # what the controller reports on /diagnostics: boundaries it did not learn
+        self._controller_fqn = (self.get_namespace().rstrip("/") + "/" + controller_name.strip("/"))
+        self.sub_diag = self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, qos.QOS_DIAG)
+        self.controller_skipped = 0
+        self._notes: list[str] = []        # for the next row of the table
+        self._it_missed = self._it_no_phase = self._it_late = 0
         # tool paths handed over by the CNC, switched in at an index for controller and supervisor alike
         self.sub_tool_path = self.create_subscription(String, "tool_path", self.on_tool_path, qos.QOS_LATCHED)
         self.pub_active_path = self.create_publisher(String, "active_tool_path", qos.QOS_LATCHED)
         self._requested_path: tuple[str, Any] | None = None
         self._scheduled_path: tuple[int, Any] | None = None
         self.path_error = ""
+        self.paths = path_worker.PathWorker(self, self._tool_path_parsed)    # parsed off the loop
         self.cli_stop = self.create_client(Trigger, f"{simulator_name}/stop")
         self.cli_learning = self.create_client(SetBool, f"{controller_name}/set_learning")
         self.create_timer(1.0, self.publish_diagnostics)
@@ -86,6 +116,7 @@ class SupervisorNode(Node):
         self._boundary = JointState(name=["iteration", "revolution", "learn"], position=[0.0, 0.0, 1.0])
         self._metrics = JointState(name=list(METRIC_FIELDS), position=[0.0] * len(METRIC_FIELDS))
         self.announce(0, 0, 0)        # arms the first boundary
+        self.ack(-1)                  # ready (repeated until the first sample: see tick)
         if self.print_table:
             print(header() + f" {'true e_max':>10} {'true e_rms':>10}", flush=True)
 
@@ -96,6 +127,29 @@ class SupervisorNode(Node):
 
     def on_spindle(self, msg: JointState) -> None:
         self.spindle.on_message(msg)
+
+    def ack(self, k: int) -> None:
+        """Acknowledge on `progress`: every encoder sample up to k is taken (-1: ready, -2: leaving)."""
+        m = self._progress
+        stamps.set_stamp(m.header.stamp, max(k, 0) * self.ts_ns)
+        m.position[0] = float(k)
+        self.pub_progress.publish(m)
+        self._ack_wall = time.monotonic()
+        if k >= 0:
+            self._acked_k = k
+
+    def tick(self, now: float) -> float | None:
+        """Acknowledge what was taken since the last acknowledgement once the loop is idle (or say ready)."""
+        if self.finished:
+            return None
+        k = self._k_prev
+        if k < 0:
+            if now - self._ack_wall >= 0.1:
+                self.ack(-1)
+            return 0.1
+        if k > self._acked_k and now - self._ack_wall >= 0.02:
+            self.ack(k)
+        return None
 
     def on_encoder(self, raw: bytes) -> None:
         if self.finished:
@@ -108,9 +162,16 @@ class SupervisorNode(Node):
             t_ns, pos = stamps.stamp_ns(msg.header.stamp), tuple(msg.position)
             if not pos:
                 return
+        verdict = self.enc_stamps.check(t_ns)
+        if verdict == StampFilter.REJECTED:
+            self.duplicates += 1             # a copy, an old sample or one stamped off the stream (by reason)
+            return
+        if verdict == StampFilter.FOLLOWED and t_ns // self.ts_ns <= self._k_prev:
+            self._k_prev = -1                # the stream started again (a restarted simulator): so does the count
         theta = self.spindle.theta_at(t_ns)
         if theta is None or not 0.0 <= theta < 2 * PI:
             self.no_phase += 1
+            self._it_no_phase += 1
             return
         k = t_ns // self.ts_ns
         if k <= self._k_prev:
@@ -118,7 +179,10 @@ class SupervisorNode(Node):
             return
         if self._k_prev >= 0 and k != self._k_prev + 1:
             self.missed_samples += max(k - self._k_prev - 1, 0)
+            self._it_missed += max(k - self._k_prev - 1, 0)
         self._k_prev = k
+        if k - self._acked_k >= self.ack_every:
+            self.ack(k)
         if theta < self._theta_prev - PI:
             self.end_iteration(t_ns)
             if self.finished:
@@ -130,13 +194,16 @@ class SupervisorNode(Node):
             self.acc_true.add(pos[1] - yd, yd)
 
     def on_tool_path(self, msg: String) -> None:
-        """A new tool path (YAML map of reference.* parameters): validated now, switched at the next index + 1."""
-        try:
-            path, given = reference.from_spec(msg.data, self.p)
-        except ValueError as exc:
-            self.path_error = str(exc)
-            self.get_logger().error(f"tool path refused: {exc}")
+        """A new tool path (YAML map of reference.* parameters): parsed on a worker, switched at an index after."""
+        self.paths.submit(msg.data, self.p)
+
+    def _tool_path_parsed(self, result, error: str) -> None:
+        """The worker is done (in the executor's thread): schedule the switch (next index + 1)."""
+        if error:
+            self.path_error = error
+            self.get_logger().error(f"tool path refused: {error}")
             return
+        path, given = result
         self.path_error = ""
         self._requested_path = ({k: v for k, v in given.items() if k.startswith("reference.")}, path)
         self.get_logger().info(f"tool path accepted ({path.fingerprint[:60]}), switching in at the next-but-one index")
@@ -186,11 +253,16 @@ class SupervisorNode(Node):
             mm.position[i] = v
         self.pub_metrics.publish(mm)
         line = row(m) + (f" {mt.e_max_nm:>10.2f} {mt.e_rms_nm:>10.2f}" if mt else "")
+        notes = self._iteration_notes(n)
         if self.print_table:
             print(line, flush=True)     # the table is the console's one line per iteration
+            for note in notes:
+                print(f"   ! {note}", flush=True)
         else:
             self.get_logger().info(f"iteration {n}: e_max {m.e_max_nm:.2f} nm, e_rms {m.e_rms_nm:.2f} nm "
                                    f"({m.e_rms_pct:.3f} % of peak), {m.samples} samples")
+        for note in notes:
+            self.get_logger().warning(note)
         self.publish_diagnostics()
         if (last or converged) and self.p["on_done"] == "stop":
             self.finished = True
@@ -199,6 +271,35 @@ class SupervisorNode(Node):
                 fut.add_done_callback(lambda _f: setattr(self, "done", True))
             else:
                 self.done = True
+
+    def _iteration_notes(self, n: int) -> list[str]:
+        """What went wrong in iteration n (lost samples, no phase, late phase, an unlearned boundary)."""
+        notes, self._notes = self._notes, []
+        if self._it_missed:
+            notes.append(f"iteration {n}: {self._it_missed} encoder samples lost: its metrics are incomplete")
+        if self._it_no_phase:
+            notes.append(f"iteration {n}: {self._it_no_phase} samples without spindle phase (not measured)")
+        late = self.spindle.late - self._it_late
+        if late:
+            notes.append(f"iteration {n}: {late} spindle phase messages came after the samples they cover")
+        self._it_missed = self._it_no_phase = 0
+        self._it_late = self.spindle.late
+        return notes
+
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """The controller's status: a boundary it did not learn goes into the table."""
+        for st in msg.status:
+            if st.name != self._controller_fqn:
+                continue
+            values = {kv.key: kv.value for kv in st.values}
+            try:
+                skipped = int(values.get("skipped_boundaries", "0"))
+            except ValueError:
+                continue
+            if skipped > self.controller_skipped:
+                self._notes.append(f"controller: {skipped - self.controller_skipped} boundaries did not learn "
+                                   f"(last: {values.get('last_skip', '?')})")
+                self.controller_skipped = skipped
 
     def _converged(self) -> bool:
         tol, w = self.p["convergence_rms_nm"], self.p["convergence_window"]
@@ -209,14 +310,24 @@ class SupervisorNode(Node):
 
     def status(self) -> DiagnosticStatus:
         values: dict[str, Any] = {"iteration": self.iteration, "learning": self.learn,
-                                  "missed_samples": self.missed_samples, "duplicate_samples": self.duplicates, "samples_without_phase": self.no_phase,
-                                  "tool_path": self.path.fingerprint[:80], "tool_path_error": self.path_error}
+                                  "missed_samples": self.missed_samples, "duplicate_samples": self.duplicates,
+                                  "samples_without_phase": self.no_phase,
+                                  "tool_path": self.path.fingerprint[:80], "tool_path_error": self.path_error,
+                                  "acknowledged": self._acked_k,
+                                  "controller_skipped_boundaries": self.controller_skipped, **self.spindle.summary()}
+        values.update({f"rejected.{k}": v for k, v in self.enc_stamps.counts.items() if v},
+                      phase_jumps_followed=self.spindle.tracker.followed,
+                      stamp_jumps_followed=self.enc_stamps.jumps.followed)
         if self.results:
             m, mt = self.results[-1]
             values.update(last_iteration=m.iteration, e_max_nm=f"{m.e_max_nm:.3f}", e_rms_nm=f"{m.e_rms_nm:.3f}",
                           e_rms_pct=f"{m.e_rms_pct:.4f}")
-        level = DiagnosticStatus.WARN if (self.missed_samples or self.no_phase) else DiagnosticStatus.OK
+        warn = self.missed_samples or self.no_phase or self.spindle.late or self.controller_skipped
+        level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
         msg = "finished" if self.finished else f"measuring iteration {self.iteration}"
+        if warn:
+            msg += (f": {self.missed_samples} samples lost, {self.no_phase} without phase, {self.spindle.late} late "
+                    f"phase messages, {self.controller_skipped} boundaries the controller did not learn")
         return DiagnosticStatus(level=level, name=self.get_fully_qualified_name(), message=msg,
                                 hardware_id="fts_control",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
@@ -226,6 +337,7 @@ class SupervisorNode(Node):
 
 
 def _flush(node: SupervisorNode, ex) -> None:
+    node.ack(-2)                  # leaving: the simulator no longer waits for this one
     for _ in range(20):           # let the last messages go out
         if not rclpy.ok():
             break

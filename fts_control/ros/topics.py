@@ -39,7 +39,9 @@ TOPICS: tuple[Topic, ...] = (
           ("fts_z", "fts_z_true"), ("position",)),
     Topic("spindle", JOINT_STATE, "QOS_PHASE", "simulator (the drive)",
           "200 Hz (every `spindle_divider` = 50 samples)",
-          "position=[theta (rad, [0, 2pi))], velocity=[omega (rad/s)]; receivers extrapolate theta + omega dt",
+          "position=[theta (rad, [0, 2pi))], velocity=[omega (rad/s)]; published just before the encoder sample "
+          "of the same stamp; receivers take the message covering each encoder stamp (lockstep: they wait for "
+          "one that is due) and extrapolate to second order",
           ("spindle",), ("position", "velocity")),
     Topic("command", JOINT_STATE, "QOS_SAMPLES", "controller", "10 kHz",
           "position=[y_d (m): z(theta) at the sample time], effort=[u (V): DAC command]; "
@@ -56,6 +58,12 @@ TOPICS: tuple[Topic, ...] = (
           "true e_max nm, true e_rms nm]",
           ("iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e_rms_pct", "e_max_true_nm",
            "e_rms_true_nm"), ("position",)),
+    Topic("progress", JOINT_STATE, "QOS_PROGRESS", "supervisor; `bag_record --ack`",
+          "every `lockstep.ack_every` = 100 samples taken, and when caught up",
+          "lockstep credit: header.frame_id = the acknowledger (node name + process), position=[k: index of the "
+          "last encoder sample taken, every earlier one taken too (-1: ready, -2: leaving)]; the simulator runs at "
+          "most `lockstep.ack_window` = 1000 samples ahead of the slowest of `lockstep.acknowledgers`",
+          ("taken",), ("position",), recorded=False),
     Topic("tool_path", STRING, "QOS_LATCHED", "the CNC / an operator", "on request",
           "YAML: the next tool path (`kind`, its parameters, `from_revolution`)", recorded=False),
     Topic("active_tool_path", STRING, "QOS_LATCHED", "supervisor", "on a switch",
@@ -72,13 +80,14 @@ QOS_TEXT: dict[str, str] = {
     "QOS_STATE": "reliable, volatile, keep last 50",
     "QOS_LATCHED": "reliable, transient local, keep last 1",
     "QOS_METRICS": "reliable, transient local, keep last 100",
+    "QOS_PROGRESS": "reliable, volatile, keep last 100",
     "QOS_CLOCK": "reliable, volatile, keep last 1",
     "QOS_DIAG": "reliable, volatile, keep last 10",
 }
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
-#: joint names of every JointState topic
-NAMES: dict[str, tuple[str, ...]] = {t.name: t.names for t in TOPICS if t.type == JOINT_STATE}
+#: joint names of every recorded JointState topic (not the lockstep acknowledgements on ``progress``)
+NAMES: dict[str, tuple[str, ...]] = {t.name: t.names for t in TOPICS if t.type == JOINT_STATE and t.recorded}
 #: type of every recorded topic
 TYPES: dict[str, str] = {t.name: t.type for t in TOPICS if t.recorded}
 

@@ -1,4 +1,4 @@
-"""Record the cell's topics (the topic table, :mod:`fts_control.ros.topics`) into a rosbag2 folder, without a ROS install.
+"""Record the cell's topics (:mod:`fts_control.ros.topics`) into a rosbag2 folder, without a ROS install.
 
     python -m fts_control.tools.recording OUT_DIR [--scenario nominal] [--controller ilc_asmc] [--iterations 10]
 
@@ -128,7 +128,7 @@ class BagRecorder:
         self.writer.write(conn, t_ns, encode(t_ns, NAMES[topic], values))
 
     def boundary(self, iteration: int, revolution: int, t_ns: int, learn: bool = True) -> None:
-        """Iteration ``iteration`` (1-based) ended; revolution ``revolution`` starts at t_ns (as the supervisor says)."""
+        """Iteration ``iteration`` (1-based) ended; revolution ``revolution`` starts at t_ns (as the supervisor)."""
         self._joint_state("iteration_boundary", t_ns, [float(iteration), float(revolution), 1.0 if learn else 0.0])
         self.iteration = iteration
         self.diagnostics(t_ns, f"iteration {iteration} ended", [("iteration", str(iteration)),

@@ -1,6 +1,7 @@
 """Report of a recorded run: per-iteration metrics and the paper's figures from a rosbag2 folder.
 
-    python -m fts_control.tools.report BAG_DIR [--out DIR] [--namespace NS] [--json] [--window S] [--peak M] [--no-figures]
+    python -m fts_control.report BAG_DIR [--out DIR] [--namespace NS] [--json] [--window S] [--peak M]
+                                 [--no-figures]
 
 Reads a sqlite3 or mcap rosbag2 folder (the topics of :mod:`fts_control.ros.topics`) with rosbags and the
 ROS 2 Jazzy typestore; no ROS install needed.  The samples are the encoder messages
@@ -309,7 +310,7 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
             idx = [(fld, names.index(joint) if joint in names else None) for _, fld, joint in COLUMNS[key]]
             index_cache[(key, names)] = idx
         row_: list[float] = []
-        for (col, _, joint), (fld, i) in zip(COLUMNS[key], idx):
+        for fld, i in idx:
             arr = getattr(msg, fld)
             if i is None or i >= len(arr):
                 row_.append(nan)
@@ -333,7 +334,7 @@ def _read_joint_states(reader: Any, typestore: Any, wanted: dict[int, str], ns: 
             notes.append(f"topic {topic_name(ns, key)}: {len(order) - len(first)} duplicate stamp(s), "
                          "first message kept")
         v = v[first]
-        for j, (col, fld, joint) in enumerate(COLUMNS[key]):
+        for j, (_, fld, joint) in enumerate(COLUMNS[key]):
             n_absent = int(np.isnan(v[:, j]).sum())
             if n_absent and key not in ("controller_state", "metrics"):      # NaN is a value there
                 notes.append(f"topic {topic_name(ns, key)}: {n_absent} message(s) without {fld} of '{joint}'")

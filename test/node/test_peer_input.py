@@ -8,13 +8,14 @@ must be answered ``success: false`` as rclcpp answers it.
 import math
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+from rosutil import Probe, isolated_env, scenario, start, stop
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from fts_control.ros import qos
-from rosutil import Probe, isolated_env, scenario, start, stop
 
 
 @pytest.fixture
@@ -64,9 +65,16 @@ def test_malformed_messages_do_not_kill_the_controller(env):
     probe = Probe(env)
     try:
         assert probe.spin_until(lambda: probe.node.count_publishers("command") > 0, 30)
+        diag = {}
+        probe.node.create_subscription(
+            DiagnosticArray, "/diagnostics",
+            lambda m: diag.update({kv.key: kv.value for st in m.status if st.name.endswith("controller")
+                                   for kv in st.values}), qos.QOS_DIAG)
         pub_b = probe.node.create_publisher(JointState, "iteration_boundary", qos.QOS_LATCHED)
-        for it in (math.nan, math.inf, -math.inf, 1e300):
+        for i, it in enumerate((math.nan, math.inf, -math.inf, 1e300)):
             _publish(probe, pub_b, JointState(name=["iteration", "revolution", "learn"], position=[it, 1.0, 1.0]))
+            # the event: the controller counted this refusal (on its 1 Hz /diagnostics)
+            assert probe.spin_until(lambda i=i: int(diag.get("refused.iteration_boundary", 0)) >= i + 1, 60.0), diag
             assert _alive(probe, proc) == "active"
         pub_p = probe.node.create_publisher(String, "active_tool_path", qos.QOS_LATCHED)
         for text in ("kind: sine\nfrom_revolution: [1]\n", "from_revolution: .inf\n", "null", "[" * 5000,

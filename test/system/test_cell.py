@@ -1,32 +1,41 @@
 """The whole cell over real DDS: per-iteration numbers equal the offline experiment's.
 
 Three nodes as separate processes on an isolated domain, and again composed in one
-process; the test process listens to the ``metrics`` topic as any tool would.
+process; the test process listens to the ``metrics`` topic as any tool would.  Every wait
+is for an event (an iteration's metrics, the process ending) under a generous overall
+timeout, never a fixed window of wall time: a busy machine only makes them slower.
 """
 import math
-import time
 
 import pytest
-
-from fts_control.core import params as P
-from fts_control.tools.experiment import run
 from rosutil import Probe, isolated_env, start, stop
 
+from fts_control.bench.lockstep_load import offline_as_cell
+from fts_control.core import params as P
+from fts_control.tools.experiment import run
+
 ITER = 3
+TIMEOUT = 600.0          # overall bound of a run: only a failure waits this long
 
 
 def offline(law: str, scenario: str = "nominal"):
     return list(run(P.load(scenario, overrides={"law": law}), ITER))
 
 
-def run_cell(env, extra, namespace="axis_z", timeout=120.0):
+def offline_with_phase_messages(law: str, **overrides):
+    """The offline experiment with the nodes' 200 Hz spindle phase emulated (exact to rounding at constant speed)."""
+    return offline_as_cell(P.load("nominal", overrides={"law": law, **overrides}), ITER)
+
+
+def run_cell(env, extra, namespace="axis_z", timeout=TIMEOUT):
     probe = Probe(env)
     got = probe.metrics(namespace)
     cell = start("fts_control.ros.cell", ["--iterations", str(ITER), "--namespace", namespace] + extra, env)
     try:
+        # the event: the last iteration's metrics, or the cell ending (then the latched metrics still come)
         probe.spin_until(lambda: len(got) >= ITER or cell.poll() is not None, timeout)
-        probe.spin_until(lambda: len(got) >= ITER, 5.0)
-        out, _ = cell.communicate(timeout=30)
+        probe.spin_until(lambda: len(got) >= ITER, 60.0)
+        out, _ = cell.communicate(timeout=timeout)
     finally:
         stop(cell)
         probe.close()
@@ -39,10 +48,11 @@ def check_equal(got, ref, out):
         g = got[m.iteration]
         assert g["samples"] == 5000
         # the simulator's ground truth through DDS: the same samples, the same numbers
-        assert g["e_rms_true_nm"] == pytest.approx(m.e_rms_nm, rel=1e-6), out
-        assert g["e_max_true_nm"] == pytest.approx(m.e_max_nm, rel=1e-6), out
+        assert g["e_rms_true_nm"] == pytest.approx(m.e_rms_nm, rel=1e-9), out
+        assert g["e_max_true_nm"] == pytest.approx(m.e_max_nm, rel=1e-9), out
         # the encoder adds its 1 nm noise and 1.2 nm steps: within 1 % of the truth here
         assert g["e_rms_nm"] == pytest.approx(m.e_rms_nm, rel=0.01)
+    assert "   ! " not in out, out               # nothing lost, late or unlearned
 
 
 @pytest.mark.parametrize("law", ["ilc_asmc", "pid"])
@@ -57,13 +67,27 @@ def test_composed_equals_offline():
     assert "samples/s" in out and "composed" in out
 
 
+def test_composed_with_spindle_ripple_equals_offline_with_the_phase_messages():
+    """+-5 % ripple: each node takes theta from the phase message that covers the sample (never an older one);
+    the separate cell with ripple, under load: test_lockstep_load.py."""
+    got, out = run_cell(isolated_env(), ["--ros-args", "-p", "spindle.ripple:=0.05"], namespace="axis_r")
+    ref = offline_with_phase_messages("ilc_asmc", **{"spindle.ripple": 0.05})
+    assert len(got) >= ITER, out
+    for m in ref:
+        g = got[m.iteration]
+        assert g["samples"] == m.samples, (g["samples"], m.samples)      # the same boundaries, to the sample
+        assert g["e_rms_true_nm"] == pytest.approx(m.e_rms_nm, rel=1e-9), out
+        assert g["e_max_true_nm"] == pytest.approx(m.e_max_nm, rel=1e-9), out
+    assert "   ! " not in out, out
+
+
 def test_two_namespaced_cells_in_one_domain_do_not_cross():
     env = isolated_env()
     a = start("fts_control.ros.cell", ["--iterations", "2", "--namespace", "axis_a", "--controller", "pid"], env)
     b = start("fts_control.ros.cell", ["--iterations", "2", "--namespace", "axis_b", "--controller", "ilc_asmc"], env)
     try:
-        out_a, _ = a.communicate(timeout=120)
-        out_b, _ = b.communicate(timeout=120)
+        out_a, _ = a.communicate(timeout=TIMEOUT)
+        out_b, _ = b.communicate(timeout=TIMEOUT)
     finally:
         stop(a, b)
     ref_a, ref_b = offline("pid")[:2], offline("ilc_asmc")[:2]
@@ -82,6 +106,7 @@ def test_two_namespaced_cells_in_one_domain_do_not_cross():
 def test_tool_path_switched_at_a_boundary_and_back():
     """A CNC hands a new tool path over mid-run; controller and supervisor switch at the same index."""
     from std_msgs.msg import String
+
     from fts_control.ros import qos
     env = isolated_env()
     probe = Probe(env)
@@ -89,13 +114,13 @@ def test_tool_path_switched_at_a_boundary_and_back():
     pub = probe.node.create_publisher(String, "/axis_t/tool_path", qos.QOS_LATCHED)
     cell = start("fts_control.ros.cell", ["--iterations", "10", "--namespace", "axis_t"], env)
     try:
-        assert probe.spin_until(lambda: 3 in got, 60), cell.stdout
+        assert probe.spin_until(lambda: 3 in got, TIMEOUT), cell.stdout
         pub.publish(String(data="kind: harmonics\nharmonic_orders: [10.0, 30.0]\n"
                                 "harmonic_amplitudes: [1.0e-5, 5.0e-6]\nharmonic_phases: [0.0, 0.0]"))
-        assert probe.spin_until(lambda: 6 in got, 60)
+        assert probe.spin_until(lambda: 6 in got, TIMEOUT)
         pub.publish(String(data="kind: sine"))
-        assert probe.spin_until(lambda: 10 in got, 60)
-        out, _ = cell.communicate(timeout=30)
+        assert probe.spin_until(lambda: 10 in got, TIMEOUT)
+        out, _ = cell.communicate(timeout=TIMEOUT)
     finally:
         stop(cell)
         probe.close()
@@ -118,23 +143,21 @@ def test_parameters_and_services_answer_during_a_run():
     got = probe.metrics("axis_p")
     cell = start("fts_control.ros.cell", ["--iterations", "8", "--namespace", "axis_p"], env)
     try:
-        assert probe.spin_until(lambda: 2 in got, 60)
-        t0 = time.monotonic()
+        assert probe.spin_until(lambda: 2 in got, TIMEOUT)
         req = SetParameters.Request(parameters=[Parameter(name="smc.k_n", value=ParameterValue(
             type=ParameterType.PARAMETER_DOUBLE, double_value=1400.0))])
-        ok = probe.call(SetParameters, "/axis_p/controller/set_parameters", req, timeout=10).results[0]
+        ok = probe.call(SetParameters, "/axis_p/controller/set_parameters", req, timeout=60).results[0]
         req.parameters[0].value.double_value = -1.0
-        bad = probe.call(SetParameters, "/axis_p/controller/set_parameters", req, timeout=10).results[0]
-        frz = probe.call(SetBool, "/axis_p/controller/set_learning", SetBool.Request(data=False), timeout=10)
-        answered = time.monotonic() - t0
+        bad = probe.call(SetParameters, "/axis_p/controller/set_parameters", req, timeout=60).results[0]
+        frz = probe.call(SetBool, "/axis_p/controller/set_learning", SetBool.Request(data=False), timeout=60)
         assert ok.successful and not bad.successful and "smc.k_n" in bad.reason
         assert frz.success
         running = 7 not in got                      # the run was still going when they answered
-        probe.spin_until(lambda: 8 in got, 60)
-        cell.communicate(timeout=30)
+        assert probe.spin_until(lambda: 8 in got, TIMEOUT)
+        cell.communicate(timeout=TIMEOUT)
     finally:
         stop(cell)
         probe.close()
-    assert running and answered < 5.0
+    assert running
     rms = [got[i]["e_rms_true_nm"] for i in range(1, 9)]
     assert rms[-1] < 100.0, rms                     # frozen learning keeps playing the learned signal

@@ -8,7 +8,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from rosutil import ROOT, isolated_env
 
 COLCON = Path(sys.executable).with_name("colcon")

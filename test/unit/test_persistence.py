@@ -306,7 +306,8 @@ CHILD = textwrap.dedent("""
         S.save(path, [i + 1e-3 * k for k in range(n)], 0.5 * i, i, fp)
         os.write(1, b"%d\\n" % i)
         i += 1
-""").format(fp=FP)
+""").format(fp={**FP, "samples_per_iteration": 512})
+FP512 = {**FP, "samples_per_iteration": 512}
 
 
 def test_kill_9_during_saves_never_leaves_an_unloadable_file(tmp_path):
@@ -322,7 +323,7 @@ def test_kill_9_during_saves_never_leaves_an_unloadable_file(tmp_path):
         assert first, "child did not start"
         deadline = time.monotonic() + rng.uniform(0.0, 0.04)
         while time.monotonic() < deadline:                  # a concurrent reader never sees a partial file
-            st = S.load(path, FP)
+            st = S.load(path, FP512)
             assert st.u == [st.iterations + 1e-3 * k for k in range(512)]
             loads += 1
         os.kill(proc.pid, signal.SIGKILL)
@@ -331,7 +332,7 @@ def test_kill_9_during_saves_never_leaves_an_unloadable_file(tmp_path):
         proc.stdout.close()
         assert proc.returncode == -signal.SIGKILL
         done = int((first + rest).split()[-1])              # the last save that returned
-        st = S.load(path, FP)
+        st = S.load(path, FP512)
         assert st is not None
         assert st.u == [st.iterations + 1e-3 * k for k in range(512)]
         assert st.eta_hat == 0.5 * st.iterations
@@ -342,4 +343,92 @@ def test_kill_9_during_saves_never_leaves_an_unloadable_file(tmp_path):
     assert len(leftovers) <= 25                             # at most one per kill, none referenced
     S.remove_stale_temp_files(path)
     assert S.stale_temp_files(path) == []
-    assert S.load(path, FP) is not None
+    assert S.load(path, FP512) is not None
+
+
+# -- issue 10, item 5: bounds -------------------------------------------------------------------------------------
+P_NOMINAL = P.load("nominal", overrides={"law": "ilc_asmc"})
+U_LIMIT = S.u_limit(P_NOMINAL)                          # b * max(|u_min|, |u_max|)
+
+
+def test_the_plausible_amplitude_is_the_dac_range_through_b():
+    assert U_LIMIT == pytest.approx(P_NOMINAL["model.b"] * 10.0)
+
+
+@pytest.mark.parametrize("u, eta, what", [
+    ([2e5] * 8 + [-2e5] * 8, 0.5, "beyond the DAC range"),   # the crafted file: +-2e5 m/s^2 with a valid checksum
+    ([0.0] * 16, -1.0, "eta_hat"),
+    ([0.0] * 15, 0.5, "bins"),
+])
+def test_an_implausible_signal_with_a_valid_checksum_is_refused(tmp_path, u, eta, what):
+    path = tmp_path / "crafted.bin"
+    S.save(path, u, eta, 50, FP)
+    with pytest.raises(S.PersistenceError, match=what):
+        S.load(path, FP, U_LIMIT)
+    kept = S.quarantine(path)                            # the node moves it aside
+    assert not path.exists() and kept.exists()
+
+
+def test_a_signal_at_the_range_loads(tmp_path):
+    S.save(tmp_path / "ok.bin", [U_LIMIT, -U_LIMIT] + [0.0] * 14, 0.5, 3, FP)
+    assert S.load(tmp_path / "ok.bin", FP, U_LIMIT).iterations == 3
+
+
+def _fifo(tmp_path):
+    path = tmp_path / "learned.bin"
+    os.mkfifo(path)
+    return path
+
+
+def test_a_fifo_is_refused_without_opening_it(tmp_path):
+    path = _fifo(tmp_path)
+    done = {}
+    t = threading.Thread(target=lambda: done.update(r=pytest.raises(S.SpecialFileError, S.load, path, FP)),
+                         daemon=True)
+    t.start()
+    t.join(10.0)
+    assert not t.is_alive(), "load hung on a FIFO"
+    assert "FIFO" in str(done["r"].value)
+    assert S.special_file(path) == "a FIFO"
+    assert "FIFO" in S.check_writable(path)
+    with pytest.raises(S.SpecialFileError):
+        S.save(path, *state(1), FP)                      # never replaced by a regular file either
+    assert S.special_file(path) == "a FIFO"
+
+
+def test_a_device_is_refused_without_opening_it():
+    with pytest.raises(S.SpecialFileError, match="character device"):
+        S.load("/dev/zero", FP)
+
+
+def test_a_directory_that_takes_no_files_is_named_with_the_reason(tmp_path):
+    assert S.check_writable(tmp_path / "learned.bin") == ""
+    assert "No such file or directory" in S.check_writable(tmp_path / "absent" / "learned.bin")
+    (tmp_path / "afile").write_text("x")
+    assert "Not a directory" in S.check_writable(tmp_path / "afile" / "learned.bin")
+    if os.geteuid() != 0:                                # root writes anywhere; the probe tells the truth
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            assert "Permission denied" in S.check_writable(ro / "learned.bin")
+        finally:
+            ro.chmod(0o700)
+
+
+def test_an_oversized_file_is_refused_unread(tmp_path, monkeypatch):
+    monkeypatch.setattr(S, "MAX_FILE", 100)
+    S.save(tmp_path / "big.bin", *state(1), FP)
+    with pytest.raises(S.PersistenceError, match="more than the 100 allowed"):
+        S.load(tmp_path / "big.bin", FP)
+
+
+def test_a_symlinked_file_is_moved_aside_not_its_target(tmp_path):
+    target = tmp_path / "elsewhere.txt"
+    target.write_text("not ours\n")
+    link = tmp_path / "learned.bin"
+    link.symlink_to(target)
+    with pytest.raises(S.PersistenceError):
+        S.load(link, FP)
+    kept = S.quarantine(link)
+    assert kept.is_symlink() and target.read_text() == "not ours\n" and target.stat().st_nlink == 1

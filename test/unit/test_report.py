@@ -11,11 +11,11 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from fts_control.core import params as P
-from fts_control.tools import report as R
-from fts_control.tools.experiment import run
 from fts_control.core.metrics import ErrorAccumulator
 from fts_control.ros.topics import NAMES, TYPES
 from fts_control.ros.wire import JointStateWire
+from fts_control.tools import report as R
+from fts_control.tools.experiment import run
 from fts_control.tools.recording import BagRecorder, record_offline
 
 ITERATIONS = 4

@@ -463,8 +463,15 @@ def test_lost_samples_pause_learning_for_the_iteration():
 
 
 def test_a_clamped_sample_is_not_learned_from():
-    p = make_params(samples_per_iteration=N_BINS, u_max=0.01)
+    # without the re-entry (reentry.blend_time 0) the law keeps asking for more than the clamp
+    p = make_params(samples_per_iteration=N_BINS, u_max=0.01, **{"reentry.blend_time": 0.0})
     c = Controller(p)
     for y, th, om, _, _ in good_samples(50):
         c.step(y - 1e-6, th, om)                  # 1 um too short: the law asks for more than 0.01 V
     assert c.state().limited == CLAMP and c._hold and not any(c.ilc.trace()[1])
+    # with it, the limited sample re-bases the reference (the law then asks for what is held), and the
+    # iteration is not learned from at all
+    c = Controller(make_params(samples_per_iteration=N_BINS, u_max=0.01))
+    for y, th, om, _, _ in good_samples(50):
+        c.step(y - 1e-6, th, om)
+    assert c.rebases >= 1 and c._tainted and not any(c.ilc.trace()[1])

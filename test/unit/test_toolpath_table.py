@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fts_control.core import params
+from fts_control.core import params, reference, toolpath_table
 from fts_control.core.config import PathLimits
 from fts_control.core.reference import SinePath, build
 from fts_control.core.toolpath_table import MAX_GAP, TablePath, ToolPathError
@@ -146,7 +146,7 @@ def test_the_controller_checks_a_table_at_the_scenarios_speed_not_a_default(tmp_
     f = write(tmp_path, rows_of(th.tolist(), (5e-6 * np.exp(-0.5 * (d / 0.02) ** 2)).tolist()))
     scen = tmp_path / "fast.yaml"
     scen.write_text("/**:\n  ros__parameters:\n    spindle: {rpm: 1500.0}\n    reference: {kind: table, "
-                    f"table_file: {f}}}\n    plant: {{a1: 2.5e6}}\n")
+                    f"table_file: {f}, table_dirs: {tmp_path}}}\n    plant: {{a1: 2.5e6}}\n")
     ctl = params.load(str(scen), node="controller")
     assert ctl["spindle.rpm"] == 1500.0 and "plant.a1" not in ctl and "seed" not in ctl
     with pytest.raises(ToolPathError, match="1500 rpm"):
@@ -325,3 +325,105 @@ def test_ilc_asmc_tracks_the_table_like_the_analytic_sine():
         "reference.kind": "table", "reference.table_file": str(SINE20)}), iters))
     assert table[-1].e_rms < 3.0 * analytic[-1].e_rms
     assert table[-1].e_rms < 0.5 * table[0].e_rms          # and it does learn
+
+
+# --- issue 10, item 4: files named in messages ------------------------------------------------------------------
+SECRET = "root:x:0:0:the-secret-line:/root:/bin/bash"
+
+
+def dirs_params(tmp_path, **ov):
+    return params.load("nominal", overrides={"reference.table_dirs": str(tmp_path), **ov})
+
+
+def test_only_the_table_directories_are_read(tmp_path):
+    (tmp_path / "tables").mkdir()
+    good = write(tmp_path / "tables", smooth_rows(), "ok.csv")
+    outside = write(tmp_path, smooth_rows(), "outside.csv")
+    base = params.load("nominal", overrides={"reference.table_dirs": str(tmp_path / "tables")})
+    path, _ = reference.from_spec("kind: table\ntable_file: ok.csv", base)          # found in the directory
+    assert isinstance(path, TablePath) and path.source == str(good)
+    for name in (str(outside), "../outside.csv", "../../../../etc/hostname", "/etc/passwd", "/dev/zero"):
+        with pytest.raises(ValueError, match="outside the table directories") as exc:
+            reference.from_spec(f"kind: table\ntable_file: {name}", base)
+        assert "refused, not read" in str(exc.value)
+    (tmp_path / "tables" / "link.csv").symlink_to(outside)                       # a link out is refused too
+    with pytest.raises(ValueError, match="outside the table directories"):
+        reference.from_spec("kind: table\ntable_file: link.csv", base)
+
+
+def test_the_default_directories_are_the_packages_and_the_working_directorys(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert toolpath_table.table_dirs(params.defaults()["reference.table_dirs"]) == [CONFIG / "toolpaths",
+                                                                                   tmp_path / "toolpaths"]
+    p = params.load("nominal", overrides={"reference.kind": "table", "reference.table_file": "toolpaths/sine20.csv"})
+    assert build(p).fingerprint == TablePath.from_csv(SINE20, LIM).fingerprint     # scenarios as before
+    (tmp_path / "toolpaths").mkdir()
+    write(tmp_path / "toolpaths", smooth_rows(), "mine.csv")
+    assert isinstance(build({**p, "reference.table_file": "toolpaths/mine.csv"}), TablePath)
+
+
+def test_a_message_cannot_widen_the_directories():
+    with pytest.raises(ValueError, match="table_dirs cannot be set by a message"):
+        reference.from_spec("kind: table\ntable_dirs: /\ntable_file: /etc/passwd", params.defaults())
+
+
+def test_no_line_of_the_file_reaches_the_message(tmp_path):
+    f = tmp_path / "passwd"
+    f.write_text(SECRET + "\n" + SECRET.replace("root", "daemon") + "\n0.1,abc:def\n")
+    for text in ("", "angle,z\n"):
+        f.write_text(text + SECRET + "\n" + SECRET.replace("root", "daemon") + "\n")
+        with pytest.raises(ToolPathError) as exc:
+            reference.from_spec(f"kind: table\ntable_file: {f}", dirs_params(tmp_path))
+        msg = str(exc.value)
+        assert "line" in msg and "secret" not in msg and "daemon" not in msg and "root:" not in msg, msg
+    f.write_text("0.0,1e-6\n0.1,the-secret\n")
+    with pytest.raises(ToolPathError) as exc:
+        TablePath.from_csv(f, LIM)
+    assert "not a number in field 2" in str(exc.value) and "secret" not in str(exc.value)
+    f.write_bytes(b"0.0,1e-6\n\xff\xfe secret\n")
+    with pytest.raises(ToolPathError, match="not UTF-8") as exc:
+        TablePath.from_csv(f, LIM)
+    assert "secret" not in str(exc.value)
+
+
+def test_size_and_row_limits(tmp_path, monkeypatch):
+    f = write(tmp_path, smooth_rows(64))
+    monkeypatch.setattr(toolpath_table, "MAX_TABLE_ROWS", 32)
+    with pytest.raises(ToolPathError, match="more than 32 data rows"):
+        TablePath.from_csv(f, LIM)
+    monkeypatch.setattr(toolpath_table, "MAX_TABLE_BYTES", 1000)
+    with pytest.raises(ToolPathError, match="more than the 1000 allowed"):
+        TablePath.from_csv(f, LIM)
+    assert toolpath_table.MAX_TABLE_ROWS < 10**6 and toolpath_table.MAX_TABLE_BYTES < 10 * 2**20   # 10^6 rows
+
+
+def test_a_fifo_is_refused_without_opening_it(tmp_path):
+    import os
+    import threading
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    out = {}
+
+    def load():
+        with pytest.raises(ToolPathError) as exc:
+            TablePath.from_csv(fifo, LIM)
+        out["msg"] = str(exc.value)
+    t = threading.Thread(target=load, daemon=True)
+    t.start()
+    t.join(10.0)
+    assert not t.is_alive(), "from_csv hung on a FIFO"
+    assert "a FIFO, not a regular file" in out["msg"]
+
+
+def test_a_cooperative_parse_pauses_and_gives_the_same_path(tmp_path, monkeypatch):
+    f = write(tmp_path, smooth_rows(2000))
+    plain = TablePath.from_csv(f, LIM)
+    pauses = []
+    monkeypatch.setattr(toolpath_table.time, "sleep", lambda s: pauses.append(s))
+    with toolpath_table.cooperative():
+        coop = TablePath.from_csv(f, LIM)
+    assert len(pauses) >= 3 * 2000 // toolpath_table.CHUNK                     # rows, and both spline sweeps
+    assert coop.fingerprint == plain.fingerprint and coop._rows == plain._rows
+    pauses.clear()
+    TablePath.from_csv(f, LIM)
+    assert pauses == []                                                          # outside the block: no pause
