@@ -49,6 +49,8 @@ separate_raw.  The last line of stdout is one JSON object with the figures
 (``composed_rate``, ``composed_raw``, ``separate_rate``, ``separate_raw`` in samples/s,
 the ratios, the machine, the date); exit code 1 if a measurement failed.
 """
+# Size: over 500 lines on purpose: one benchmark: each measured form and its raw baseline run as worker processes of
+# this module.
 from __future__ import annotations
 
 import argparse

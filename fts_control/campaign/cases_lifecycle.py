@@ -63,7 +63,8 @@ def start_cases(wd: Path) -> list[tuple[str, list[str], list[str], str]]:
         ("start: malformed YAML parameter file", ["--params-file", str(yaml_file)], [str(yaml_file), "line "],
          "malformed YAML: exit code 2, a message naming the file and line, no traceback"),
         ("start: bad tool-path CSV (reference.kind table)",
-         ["-p", "reference.kind:=table", "-p", f"reference.table_file:={csv}"], [str(csv), f"line {line}"],
+         ["-p", "reference.kind:=table", "-p", f"reference.table_dirs:={wd}", "-p", f"reference.table_file:={csv}"],
+         [str(csv), f"line {line}"],
          "exit code 2, message names the file and line"),
     ]
 

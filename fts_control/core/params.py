@@ -25,6 +25,8 @@ supervisor (the supervisor measures against the same path and accepts a new one 
 controller would, and judges the encoder's and the phase's stamps alike).  Offline,
 :func:`load` without ``node`` gives every node's values: the experiment runs them all.
 """
+# Size: over 500 lines on purpose: one table of every parameter is the point of this module (one place for a default,
+# a range, a description); the table is most of its length.
 from __future__ import annotations
 
 import math

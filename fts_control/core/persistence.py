@@ -32,6 +32,8 @@ without being opened: :class:`SpecialFileError`, which is *not* moved aside -- i
 ours to rename, and :func:`save` never replaces it either).  :func:`check_writable` says at
 start-up why saves would fail (a missing or unwritable directory), by trying.
 """
+# Size: over 500 lines on purpose: the file format, its checks (checksum, fingerprint, plausibility, special files)
+# and the atomic writer belong together: a reader must see the whole contract.
 from __future__ import annotations
 
 import hashlib

@@ -34,6 +34,9 @@ runs, so both give the same numbers):
   table and refused with the reason; services ``~/reset_learning`` (Trigger),
   ``~/set_learning`` (SetBool: true = learn, false = freeze), ``~/reset_fault`` (Trigger).
 """
+# Size: over 500 lines on purpose: the controller's lifecycle, services, live parameters, tool-path hand-over and
+# diagnostics; each callback is short, the maths is in core/ (to be split into a lifecycle shell and a diagnostics
+# room).
 from __future__ import annotations
 
 import math

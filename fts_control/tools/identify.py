@@ -44,6 +44,8 @@ the compliant mechanism (Fig. 5) as disturbance.  This module does the same:
 
 SI units throughout (m, V, s); um and nm appear only in printed tables.
 """
+# Size: over 500 lines on purpose: one procedure (§5.2): stepped sines, amplitude/phase estimation, the fit, its
+# credibility checks, the Bode plot and the parameter file.
 from __future__ import annotations
 
 import argparse

@@ -21,6 +21,8 @@ Exit code 0: full report; 1: report with problems (a topic missing or of the wro
 type, iterations not separable, ...; each says what could not be computed);
 2: not a usable bag (no such path, empty or non-bag directory, no contract topic).
 """
+# Size: over 500 lines on purpose: reading a bag leniently (every problem named), splitting it into iterations, the
+# table and the figures of one report.
 from __future__ import annotations
 
 import argparse

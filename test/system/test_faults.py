@@ -226,7 +226,8 @@ def test_stalled_and_killed_supervisor(cell):
     results = lifecycle.fault_stalled_supervisor(cell) + lifecycle.fault_killed_supervisor(cell)
     assert_kept(results)
     stall, kill = results
-    assert stall.checks["controller kept controlling during the stall"], stall.notes
+    assert stall.checks["cell held within the credit window while the supervisor was stopped"], stall.notes
+    assert stall.checks["no sample lost by the supervisor"], stall.notes
     assert kill.checks["controller kept controlling without the supervisor"], kill.notes
     assert kill.checks["metrics continue after the restart"], kill.notes
     assert cell["supervisor"].alive()
