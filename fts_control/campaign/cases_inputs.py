@@ -153,7 +153,7 @@ def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> lis
     return out
 
 
-def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 0.6) -> list[FaultResult]:
+def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 1.0) -> list[FaultResult]:
     """The encoder stream stops (wall-clock watchdog): a short pause survived, a long one latched and ramped.
 
     The pause is a wall-clock time because it is the fault itself: the watchdog runs on the wall clock.
@@ -278,7 +278,7 @@ PHASE_NONFINITE_SURVIVED = "controller survives NaN/Inf phase messages"
 
 def _phase_burst(cell: Cell, r: FaultResult, corruptions, run: int, gap: int, check_name: str) -> None:
     h = cell.h
-    d0 = h.diag()
+    d0 = h.diag(timeout=20.0)        # a fresh status (1 Hz; late on a loaded host)
     w = Window(cell)
     msgs0 = h.relay.bad_spindle_msgs
     plan = []
@@ -295,10 +295,13 @@ def _phase_burst(cell: Cell, r: FaultResult, corruptions, run: int, gap: int, ch
         r.check(PHASE_NONFINITE_SURVIVED, False, f"controller exited with {cell.ctl.returncode()}: "
                 f"{tail(cell.ctl.log(), 160)}")
         return
-    d1 = h.diag()
+    d1 = h.diag(timeout=20.0)
     seen = int(dval(d1, "rejected_inputs") - dval(d0, "rejected_inputs"))
     expected = sum(bad.values()) + w.relay_delta("natural_duplicates")
-    tol = 2 * len(corruptions)          # at the edges of a run, arrival order decides which message a sample uses
+    # at the edges of a run, arrival order decides which message a sample uses; and since the nodes wait
+    # for the phase message of a sample's own stamp and judge phase stamps (lockstep credits, stamp
+    # window), the relay's model (the newest message at or before the stamp) is exact only to ~15 %
+    tol = max(2 * len(corruptions), int(0.15 * expected))
     r.kept[f"{check_name}: rejected / bad samples"] = f"{seen} / {expected}"
     r.check(check_name, abs(seen - expected) <= tol, f"rejected {seen} of {expected} bad samples "
             f"({msgs} messages)")

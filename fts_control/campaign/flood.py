@@ -8,6 +8,9 @@ it has measured the first one, flooder processes (``--flooders``, each a publish
 ``flood_worker``) publish as fast as they can on the cell's topics until the run ends.  The
 flood's messages are what the nodes reject (another publisher, stamps off the stream):
 
+``--topic sink`` is the control: the same flooder on a topic no node subscribes to (what the
+flooder's CPU alone costs a 2-core host).
+
 * ``random``: stamps anywhere in [0, 2000) s; ``ahead``: 1000 s ahead and going on consistently
   sample by sample (a stream a naive "follow the jump" rule would take); ``behind``: from 0 s on.
 
@@ -34,6 +37,8 @@ from typing import Any
 
 from .processes import ROOT, isolated_env
 
+#: what a flooder publishes on: ``sink`` is the control (the same busy publisher, a topic nobody takes)
+TOPICS = ("encoder", "spindle", "both", "sink")
 #: overall bound of one run (only a failure waits this long)
 RUN_TIMEOUT = 600.0
 
@@ -43,7 +48,7 @@ def flood_worker(argv: list[str]) -> int:
     """Publish on ``--topic`` as fast as possible until SIGTERM; print ``{"sent": n, "seconds": s}``."""
     ap = argparse.ArgumentParser(prog="flood_worker")
     ap.add_argument("--namespace", required=True)
-    ap.add_argument("--topic", choices=("encoder", "spindle", "both"), default="encoder")
+    ap.add_argument("--topic", choices=TOPICS, default="encoder")
     ap.add_argument("--stamps", choices=("random", "ahead", "behind"), default="random")
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)
@@ -65,6 +70,9 @@ def flood_worker(argv: list[str]) -> int:
     if a.topic in ("spindle", "both"):
         pubs.append((node.create_publisher(JointState, "spindle", qos.QOS_PHASE),
                      JointStateWire(["spindle"], position=1, velocity=1), (1.0, 4.0 * math.pi)))
+    if a.topic == "sink":           # the control: the same busy publisher, on a topic no node takes
+        pubs.append((node.create_publisher(JointState, "flood_sink", qos.QOS_SAMPLES),
+                     JointStateWire(["fts_z", "fts_z_true"], position=2), (1e-6, 1e-6)))
     rng = random.Random(a.seed)
     ts = 100_000
     n, k, t0 = 0, 0, time.monotonic()
@@ -205,6 +213,10 @@ def run_case(env: dict, iterations: int = 4, separate: bool = False, topic: str 
                             for it in sorted(probe.metrics)},
                    controller={k: v for k, v in probe.status.get("controller", {}).items()
                                if k.startswith(("rejected", "dropped", "door", "callback", "_message", "flood"))},
+                   simulator={k: v for k, v in probe.status.get("simulator", {}).items()
+                              if k in ("credit_waits", "credit_wait_s", "resent_samples", "stale_commands")},
+                   supervisor={k: v for k, v in probe.status.get("supervisor", {}).items()
+                               if k.startswith(("rejected", "dropped", "door", "callback", "missed", "_message"))},
                    warnings=[ln for ln in cell_out.splitlines() if ln.strip().startswith("!")][:10])
     finally:
         for w in workers:
@@ -236,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--separate", action="store_true", help="the three nodes as processes (default: composed)")
-    ap.add_argument("--topic", default="encoder", choices=("encoder", "spindle", "both"))
+    ap.add_argument("--topic", default="encoder", choices=TOPICS)
     ap.add_argument("--stamps", default="random", choices=("random", "ahead", "behind"))
     ap.add_argument("--flooders", type=int, default=1, help="flooder processes (each publishes as fast as it can)")
     ap.add_argument("--no-reference", action="store_true", help="skip the unflooded run")
@@ -253,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
         label = f"flood {r['topic']} ({r['stamps']}, {r['flooders']} flooders)" if r["topic"] else "no flood"
         print(f"{label:<40} finished {r['finished']}, equal to offline {r['equal_to_offline']}, "
               f"iterations 2..{a.iterations} in {r['flooded_seconds']} s, {r['sent']} messages "
-              f"({r['flood_rate']}/s); controller {r['controller']}", flush=True)
+              f"({r['flood_rate']}/s); controller {r['controller']}; simulator {r['simulator']}; "
+              f"supervisor {r['supervisor']}", flush=True)
     flooded = runs[-1]
     summary = {"finished": flooded["finished"], "equal_to_offline": flooded["equal_to_offline"],
                "flood_messages": flooded["sent"], "flood_rate": flooded["flood_rate"],

@@ -28,6 +28,8 @@ ROOT = Path(__file__).resolve().parents[2]
 #: the campaign's safety.watchdog_timeout, s: the default (2 samples) is for a real-time host; a lockstep
 #: round trip over DDS on a 2-core host takes longer than that now and then (cell.py's free-running value)
 WATCHDOG_TIMEOUT = 0.05
+#: the wall-clock watchdog of the campaign's wall time-base cell, s (see run.py)
+WALL_WATCHDOG = 0.3
 #: the campaign's resend_timeout, s: a restarted controller picks the run up within it (the default, 0.5 s,
 #: would make the killed-controller fault slower)
 RESEND_TIMEOUT = 0.05

@@ -44,7 +44,7 @@ from .cases_lifecycle import (
 )
 from .checks import FaultResult, warm_up
 from .monitor import RUNAWAY_E_RMS_NM
-from .processes import Cell, isolated_env
+from .processes import WALL_WATCHDOG, Cell, isolated_env
 
 
 @dataclass
@@ -161,9 +161,10 @@ def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
         return c
 
     # cell B: lockstep, wall-clock watchdog (the encoder stream stops)
-    # (a 100 ms watchdog: this 2-core host stalls a lockstep round trip for 50 ms now and then)
+    # (a 300 ms watchdog: on this shared 2-core host a lockstep round trip, or the wait for a lagging
+    # supervisor's credit, stalls for 100 ms now and then)
     cell = Cell(env, namespace=f"fault_b{os.getpid()}", time_base="wall", resend_timeout=0.01,
-                watchdog_timeout=0.1, **mods)
+                watchdog_timeout=WALL_WATCHDOG, **mods)
     try:
         cell.start()
         warm_up(cell, 2)

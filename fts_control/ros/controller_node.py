@@ -295,6 +295,8 @@ class ControllerNode(LifecycleNode):
         plausible = safe.guard.plausible(t_ns)
         if plausible:
             self._last_t_ns, self._last_wall = t_ns, time.monotonic()
+        elif t_ns == self._last_t_ns:
+            self._last_wall = time.monotonic()      # the drive re-sent its last sample: alive, its clock paused
         core = self.core
         if not self.active:                          # inactive: ramp to the safe voltage, hold it
             self._publish(t_ns, core.yd, safe.ramp_to_safe())
@@ -514,6 +516,7 @@ class ControllerNode(LifecycleNode):
         if self.bad_boundaries:
             values["refused.iteration_boundary"] = self.bad_boundaries
         values.update(self._input_values())
+        values.update(inline_loop.intake_values(self.sub_enc, self.sub_spindle))    # floods show here
         values.update(skipped_boundaries=self.skipped_boundaries, late_announcements=self.late_announcements,
                       last_skip=self.last_skip, **self.spindle.summary())
         if self.callback_errors.total:
@@ -590,6 +593,7 @@ def _autostart_or_exit(node: ControllerNode, ex) -> int | None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point (ros2 run fts_control controller)."""
+    inline_loop.use_cell_dds_profile()       # a restarted controller is back within seconds (config/fastdds.xml)
     nodes: list[ControllerNode] = []
 
     def make() -> ControllerNode:

@@ -38,6 +38,71 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from . import message_info
 from .guards import CallbackErrors
 
+#: default of :attr:`InlineLoop.max_take`: 25 ms of a flood at ~10 us a message, far more than one wake-up
+#: of the per-sample path takes (one to a few messages; the supervisor's 2 ms batches ~20)
+MAX_TAKE = 256
+#: :class:`Intake` reads the clock once per this many messages
+RATE_BATCH = 512
+
+
+class Intake:
+    """What the inline loop took from one subscription: messages, malformed ones, wake-ups at the cap, peak rate.
+
+    ``peak_rate`` is the most messages per second over windows of at least a second and
+    :data:`RATE_BATCH` messages (wall clock; the clock is read once a batch): a peer flooding a topic
+    shows here, whatever the node then does with the messages.
+    """
+
+    __slots__ = ("topic", "taken", "malformed", "capped", "peak_rate", "_t0", "_n")
+
+    def __init__(self, topic: str) -> None:
+        self.topic = topic
+        self.taken = 0
+        self.malformed = 0
+        self.capped = 0
+        self.peak_rate = 0.0
+        self._t0 = time.monotonic()
+        self._n = 0
+
+    def note(self, n: int, capped: bool) -> None:
+        self.taken += n
+        self._n += n
+        if capped:
+            self.capped += 1
+        if self._n < RATE_BATCH:
+            return
+        now = time.monotonic()
+        dt = now - self._t0
+        if dt >= 1.0:
+            rate = self._n / dt
+            if rate > self.peak_rate:
+                self.peak_rate = rate
+            self._t0, self._n = now, 0
+
+    def values(self) -> dict:
+        t = self.topic
+        return {f"intake.{t}.peak_rate": f"{self.peak_rate:.0f}", f"intake.{t}.malformed": self.malformed,
+                f"intake.{t}.capped": self.capped}
+
+
+def intake(sub) -> Intake:
+    """The one :class:`Intake` of ``sub`` (kept on the subscription, as its message-info taker is)."""
+    it = getattr(sub, "_fts_intake", None)
+    if it is None:
+        it = Intake(sub.topic_name.rsplit("/", 1)[-1])
+        sub._fts_intake = it
+    return it
+
+
+def intake_values(*subs) -> dict:
+    """Key values for /diagnostics: the intake of each subscription that the loop has taken from."""
+    out: dict = {}
+    for sub in subs:
+        it = getattr(sub, "_fts_intake", None)
+        if it is not None:
+            out.update(it.values())
+    return out
+
 
 def with_message_info(handler: Callable) -> Callable:
     """Mark a hot handler that takes ``(raw, info)``: the loop passes the message info (see the module)."""
@@ -76,18 +141,20 @@ class InlineLoop:
         self.executor = executor
         self.context = context or rclpy.get_default_context()
         self.service_period = service_period
-        self._subs: list[tuple[Any, Callable[..., None], Any]] = []
+        self._subs: list[tuple[Any, Callable[..., None], Any, Intake]] = []
         self._ws = None
         self.tick: Callable[[float], float | None] | None = None   # returns seconds until next deadline
         #: a reader off the critical path (the supervisor) wakes at most this often, taking a batch
         #: each time: fewer wake-ups on a machine with fewer cores than processes
         self.min_period = 0.0
+        #: most messages taken from one subscription per wake-up (the others and the executor come first)
+        self.max_take = MAX_TAKE
         self.errors = CallbackErrors(log)
 
     def add(self, sub, handler: Callable[..., None]) -> None:
         """Take ``sub``'s messages inline; a handler marked :func:`with_message_info` also gets their info."""
         info = message_info.taker(sub) if getattr(handler, "wants_message_info", False) else None
-        self._subs.append((sub, handler, info))
+        self._subs.append((sub, handler, info, intake(sub)))
         self._ws = None
 
     def _waitset(self):
@@ -96,40 +163,60 @@ class InlineLoop:
         return self._ws
 
     def poll(self, timeout_s: float) -> int:
-        """Wait up to ``timeout_s`` for hot messages and handle all that are there; returns how many."""
+        """Wait up to ``timeout_s`` for hot messages and handle those that are there; returns how many.
+
+        At most ``max_take`` messages per subscription per wake-up: a flooded subscription waits for the
+        next wake-up (at once: it is still ready) instead of starving the others and the executor.  A
+        message that cannot be taken (bytes that do not deserialize) is counted, never raised.
+        """
         ws = self._waitset()
         ws.clear_entities()
-        for sub, _, _ in self._subs:
-            ws.add_subscription(sub.handle)
+        for entry in self._subs:
+            ws.add_subscription(entry[0].handle)
         ws.wait(int(timeout_s * 1e9) if timeout_s > 0 else 0)
-        n = 0
-        for sub, handler, info in self._subs:
+        n, cap = 0, self.max_take
+        for sub, handler, info, stats in self._subs:
             if info is not None:
-                n += self._take_with_info(sub, handler, info)
-                continue
-            handle, mtype, raw = sub.handle, sub.msg_type, sub.raw
-            while True:
-                got = handle.take_message(mtype, raw)
-                if got is None:
-                    break
-                try:
-                    handler(got[0])
-                except Exception as exc:
-                    self._caught(sub.topic_name, exc)
-                n += 1
+                k = self._take_with_info(sub, handler, info, cap)
+            else:
+                k = self._take(sub, handler, cap, stats)
+            if k:
+                n += k
+                stats.note(k, k >= cap)
         return n
 
-    def _take_with_info(self, sub, handler: Callable[..., None], info) -> int:
+    def _take(self, sub, handler: Callable[..., None], cap: int, stats: Intake) -> int:
+        handle, mtype, raw = sub.handle, sub.msg_type, sub.raw
+        n = 0
+        while n < cap:
+            try:
+                got = handle.take_message(mtype, raw)
+            except Exception as exc:         # bytes that do not deserialize (a peer's malformed message)
+                n += 1
+                stats.malformed += 1
+                self._caught(sub.topic_name, exc)
+                continue
+            if got is None:
+                break
+            n += 1
+            try:
+                handler(got[0])
+            except Exception as exc:
+                self._caught(sub.topic_name, exc)
+        return n
+
+    def _take_with_info(self, sub, handler: Callable[..., None], info, cap: int) -> int:
         take, n = info.take, 0
-        while True:
+        while n < cap:
             raw = take()
             if raw is None:
-                return n
+                break
+            n += 1
             try:
                 handler(raw, info)
             except Exception as exc:
                 self._caught(sub.topic_name, exc)
-            n += 1
+        return n
 
     def run_until(self, done: Callable[[], bool], max_wait: float = 0.05) -> None:
         """Run until ``done()`` or the context shuts down (SIGINT): then return quietly."""
@@ -170,6 +257,32 @@ class InlineLoop:
         if not self.context.ok():
             raise exc                   # shutting down: the loop ends anyway
         self.errors.record(source, exc)
+
+
+#: the variable Fast DDS 2.x (rmw_fastrtps, Jazzy) reads its XML profiles from when a participant is created
+DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def use_cell_dds_profile(env: dict | None = None) -> str | None:
+    """Point Fast DDS at ``config/fastdds.xml`` unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` is already set.
+
+    Call before ``rclpy.init``.  The profile shortens the reliable writers' heartbeat period (3 s -> 20 ms):
+    the time a reader that lost a sample, or that matched after the writer's first GAP (a restarted
+    controller), waits for it.  Returns the file in effect (None: none found).  See the file's comment.
+    """
+    import os
+    env = os.environ if env is None else env
+    if env.get(DDS_PROFILE_VARIABLE):
+        return env[DDS_PROFILE_VARIABLE]
+    from ..core import params as P
+    try:
+        path = P.config_dir() / "fastdds.xml"
+    except P.ParameterError:
+        return None
+    if not path.is_file():
+        return None
+    env[DDS_PROFILE_VARIABLE] = str(path)
+    return str(path)
 
 
 def wait_for_subscribers(pub_checks: Iterable[tuple[Any, int]], executor, timeout: float = 30.0,

@@ -36,7 +36,7 @@ from std_srvs.srv import Trigger
 from fts_sim.plant import FtsPlant
 
 from ..core import params as P
-from . import parameters, process, qos, stamps
+from . import inline_loop, parameters, process, qos, stamps
 from .wire import JointStateWire, decode
 
 
@@ -167,6 +167,13 @@ class SimulatorNode(Node):
                 self.get_logger().info(f"acknowledger {who} left")
         elif k < 0:                               # ready: counted from the next sample it can take
             if who not in self.acked:
+                # a restarted node (same name, another pid) takes its predecessor's place: the dead one
+                # would hold the cell until DDS drops its participant (Fast DDS's lease, ~20 s)
+                name = who.rsplit("@", 1)[0]
+                for old in [w for w in self.acked if w.rsplit("@", 1)[0] == name]:
+                    del self.acked[old]
+                    self.ackers_lost += 1
+                    self.get_logger().warning(f"acknowledger {old} replaced by {who} (restarted)")
                 self.acked[who] = self.k
                 if self.started:
                     self.get_logger().info(f"acknowledger {who} joined at sample {self.k + 1}")
@@ -220,6 +227,15 @@ class SimulatorNode(Node):
             if self._held:
                 if now - self._held_since >= 1.0:
                     self._drop_vanished_acknowledgers(now)
+                rs = self.p["resend_timeout"]
+                if rs and now - self._sent_at >= rs:
+                    # held for credit: the last sample again, a heartbeat (same stamp, already answered):
+                    # the sample clock is paused, the drive is alive, so the controller's liveness check
+                    # (safety.liveness_timeout) does not take a waiting cell for a dead one
+                    self.pub_spindle.publish(self._spd)
+                    self.pub_enc.publish(self._enc_bytes)
+                    self.resent += 1
+                    self._sent_at = now
                 return 0.05
             rs = self.p["resend_timeout"]
             if not rs:
@@ -364,6 +380,7 @@ def _report(node: SimulatorNode, ex) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point (ros2 run fts_control simulator)."""
+    inline_loop.use_cell_dds_profile()       # its writers' heartbeat: a restarted controller's first sample
     return process.run_node("simulator", SimulatorNode, argv, prepare=_wait_for_peers, done=lambda n: n.done,
                        finish=_report)
 

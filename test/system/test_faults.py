@@ -20,7 +20,7 @@ from fts_control.campaign import cases_lifecycle as lifecycle
 from fts_control.campaign.checks import FaultResult, warm_up
 from fts_control.campaign.harness import Harness
 from fts_control.campaign.monitor import classify_command, silent_runaways
-from fts_control.campaign.processes import Cell, isolated_env
+from fts_control.campaign.processes import WALL_WATCHDOG, Cell, isolated_env
 from fts_control.campaign.relay import COMMAND, ENCODER, HOLD, HOLD_NAME
 from fts_control.core import params as P
 from fts_control.ros.wire import decode_data, encode
@@ -194,13 +194,13 @@ def test_killed_controller_resumes_from_last_saved_iteration(persistent_cell):
 
 
 def test_dropped_samples_and_stopped_stream():
-    """Wall-clock watchdog (100 ms): samples lost while the DAC holds (stamp gap), and the stream stopping."""
+    """Wall-clock watchdog (300 ms): samples lost while the DAC holds (stamp gap), and the stream stopping."""
     c = Cell(isolated_env(), namespace=namespace("drops"), time_base="wall", resend_timeout=0.01,
-             watchdog_timeout=0.1)
+             watchdog_timeout=WALL_WATCHDOG)
     c.start()
     try:
         warm_up(c, 1)
-        results = inputs.fault_dropped_samples(c, short=100, long=2000) + inputs.fault_samples_stop(c)
+        results = inputs.fault_dropped_samples(c, short=100, long=5000) + inputs.fault_samples_stop(c)
     finally:
         c.close()
     assert_kept(results)
