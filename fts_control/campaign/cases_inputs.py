@@ -303,7 +303,9 @@ def _phase_burst(cell: Cell, r: FaultResult, corruptions, run: int, gap: int, ch
     # window), the relay's model (the newest message at or before the stamp) is exact only to ~15 %
     tol = max(2 * len(corruptions), int(0.15 * expected))
     r.kept[f"{check_name}: rejected / bad samples"] = f"{seen} / {expected}"
-    r.check(check_name, abs(seen - expected) <= tol, f"rejected {seen} of {expected} bad samples "
+    # one-sided: more rejections than bad samples would be good samples lost; fewer are samples whose bad
+    # phase message the node's tracker dropped itself (extrapolating from the good ones), which is safe
+    r.check(check_name, 0 < seen <= expected + tol, f"rejected {seen} of {expected} bad samples "
             f"({msgs} messages)")
     r.check("no fault latched", state(d1) == "OK", f"{state(d1)}")
 

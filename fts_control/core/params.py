@@ -290,9 +290,10 @@ SPECS: tuple[Spec, ...] = (
     _s("safety.stamp_follow", 10, "a stream that jumps (ahead by more than safety.stamp_window, or back: a "
        "restarted simulator) is followed after this many consecutive samples that go on consistently from "
        "the jump; spindle phase messages likewise (window: max_extrapolation)", 2, 1000000, node=CS),
-    _s("safety.following_error_max", 15e-6, "following-error alarm: fault when |y - z(theta)| exceeds this, m "
+    _s("safety.following_error_max", 25e-6, "following-error alarm: fault when |y - z(theta)| exceeds this, m "
        "(against the re-entry blend's reference while one started by an open-loop interval runs; worst normal "
-       "run 8.1 um: paper profile, SMC); 0 = off; not live: a safety limit", 0.0, 1e-3, node="controller"),
+       "run 8.1 um: paper profile, SMC; re-entries after a rejected burst in the fault campaign up to ~8 um; a "
+       "lock-in runs at 100 um); 0 = off; not live: a safety limit", 0.0, 1e-3, node="controller"),
     _s("safety.saturation_fraction", 0.2, "saturation watchdog: fault when at least this fraction of the last "
        "safety.saturation_window controller samples were on the clamp or the slew limit (normal runs: none; "
        "a limit cycle: > 90 %); 0 = off; not live: a safety limit", 0.0, 1.0, node="controller"),

@@ -157,6 +157,14 @@ class InlineLoop:
         self._subs.append((sub, handler, info, intake(sub)))
         self._ws = None
 
+    def replace(self, sub, handler: Callable[..., None]) -> None:
+        """Give ``sub``'s messages to ``handler`` from now on (its place, message-info taker and intake kept)."""
+        for i, (s, _old, info, stats) in enumerate(self._subs):
+            if s is sub:
+                self._subs[i] = (s, handler, info, stats)
+                return
+        raise KeyError(f"{sub.topic_name} is not taken by this loop")
+
     def _waitset(self):
         if self._ws is None:
             self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.context.handle)

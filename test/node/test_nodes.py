@@ -208,7 +208,9 @@ def test_simulator_never_runs_more_than_the_window_ahead_of_an_acknowledger(env)
         assert probe.spin_until(lambda: max(enc) >= 10 + window, 30)
         waiting.clear()
         assert probe.spin_until(lambda: bool(waiting), 30)
-        assert max(enc) == 10 + window and enc == list(range(11 + window))  # every sample once, in order
+        # every sample in order; while held the simulator re-sends its last sample as a heartbeat (same stamp)
+        firsts = [k for i, k in enumerate(enc) if i == 0 or k != enc[i - 1]]
+        assert max(enc) == 10 + window and firsts == list(range(11 + window))
         ack(-2)                                                 # leaving: the cell runs on without it
         assert probe.spin_until(lambda: max(enc) >= 500, 30)
         assert probe.call(Trigger, "/simulator/stop", Trigger.Request()).success

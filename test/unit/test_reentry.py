@@ -97,13 +97,13 @@ def feed(s, n, omega=W, k0=0):
 
 
 def test_following_error_alarm_latches_its_own_cause():
-    s, _ = safe_on([(14.9e-6, NOT_LIMITED)] * 10 + [(-15.2e-6, NOT_LIMITED)] + [(0.0, NOT_LIMITED)] * 5)
+    s, _ = safe_on([(24.9e-6, NOT_LIMITED)] * 10 + [(-25.2e-6, NOT_LIMITED)] + [(0.0, NOT_LIMITED)] * 5)
     feed(s, 10)
-    assert not s.faulted and s.max_following_error == pytest.approx(14.9e-6)
+    assert not s.faulted and s.max_following_error == pytest.approx(24.9e-6)
     feed(s, 6, k0=10)
     st = s.status()
     assert s.faulted and st["state"] == FAULT and st["following_error_trips"] == 1 and st["saturation_trips"] == 0
-    assert s.fault_reason.startswith("following error: |e| = 15.2 um > safety.following_error_max 15 um")
+    assert s.fault_reason.startswith("following error: |e| = 25.2 um > safety.following_error_max 25 um")
     assert not s.controller.learning                    # learning and eta_hat frozen
     assert s.fault_samples == 5                         # the ramp to the safe voltage from the next sample
 
@@ -123,7 +123,7 @@ def test_saturation_watchdog_counts_clamp_and_slew_over_the_window():
 
 
 def test_reset_fault_is_refused_while_the_cause_persists():
-    s, _ = safe_on([(20e-6, NOT_LIMITED)] + [(0.0, NOT_LIMITED)] * 100)
+    s, _ = safe_on([(30e-6, NOT_LIMITED)] + [(0.0, NOT_LIMITED)] * 100)
     feed(s, 1)
     assert s.faulted
     feed(s, 5, omega=0.0, k0=1)                         # the spindle now stands
