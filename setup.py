@@ -31,7 +31,7 @@ setup(
             "supervisor = fts_control.ros.supervisor_node:main",
             "cell = fts_control.ros.cell:main",
             "experiment = fts_control.tools.experiment:main",
-            "identify = fts_control.tools.identify:main",
+            "identify = fts_control.identify:main",
             "report = fts_control.tools.report:main",
             "fault_report = fts_control.campaign.report:main",
         ],

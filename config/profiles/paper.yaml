@@ -15,3 +15,6 @@
       ki: 0.0             # eq. (26) is PD-type: no integral learning term
       q_cutoff_hz: 0.0    # Q = identity (eq. 24)
       lead_samples: 0     # no phase lead
+      law: pd             # eq. (26)'s PD-type law (the default is the model-based learning filter)
+    asmc:
+      eta_max: 15.0       # the bound this profile was measured with (the default is 5 since issue 13)

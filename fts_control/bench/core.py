@@ -116,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     ratio = tuned[-1] / tuned[9]
     marks = [i for i in (1, 2, 5, 10, 20, 30, 50, 75, 100, 150, 200, 250, 300) if i <= long_default]
     print("tuned  " + "  ".join(f"{i}:{tuned[i - 1] * 1e9:.2f}" for i in marks))
-    print(f"tuned: iteration {long_default} / iteration 10 = {ratio:.3f} (target <= 1.2)")
+    to_2x = next(i + 1 for i, v in enumerate(tuned) if v <= 2.0 * tuned[-1])
+    print(f"tuned: iteration {long_default} / iteration 10 = {ratio:.3f} (target <= 1.1); within 2x of iteration "
+          f"{long_default} from revolution {to_2x} (target 3)")
     paper = series("paper", long_paper)
     pmarks = [i for i in (1, 2, 5, 10, 20, 50, 100, 120, 150, 200, 250, 300) if i <= long_paper]
     print("paper  " + "  ".join(f"{i}:{paper[i - 1] * 1e9:.2f}" for i in pmarks))
@@ -124,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"paper setting: best {paper[best_i] * 1e9:.2f} nm at iteration {best_i + 1}, "
           f"then {paper[-1] * 1e9:.2f} nm at iteration {long_paper}: "
           f"{'diverges' if paper[-1] > 1.5 * paper[best_i] else 'no divergence seen in this run'}")
+    out.update(tuned_iterations_to_2x=to_2x)
     out.update(tuned_rms_10_nm=round(tuned[9] * 1e9, 3), tuned_rms_last_nm=round(tuned[-1] * 1e9, 3),
                tuned_ratio_last_over_10=round(ratio, 3), tuned_iterations=long_default,
                paper_best_nm=round(paper[best_i] * 1e9, 3), paper_best_iteration=best_i + 1,

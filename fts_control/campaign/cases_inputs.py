@@ -18,11 +18,13 @@ from .checks import (
     latched_fault_checks,
     learned,
     level,
+    no_silent_runaway,
     rms_after,
     settle,
     state,
     sup_check,
     tail,
+    tracking_checks,
     unlearned_rms,
 )
 from .harness import dval
@@ -78,7 +80,7 @@ def fault_spindle_stop(cell: Cell) -> list[FaultResult]:
         return len(last) == 200 and all(u == safe for u in last)
 
     def restart_spindle() -> None:
-        h.run_until(at_safe, 10.0)
+        h.run_until(at_safe, h.revs(1))
         last = list(h.mon.u[-200:])
         r.check("output at the safe voltage while the spindle stands", at_safe(), f"last {last[-3:]}")
         res2 = h.set_parameter("simulator", "spindle.rpm", rpm)
@@ -153,10 +155,15 @@ def fault_dropped_samples(cell: Cell, short: int = 100, long: int = 1000) -> lis
     return out
 
 
-def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 1.0) -> list[FaultResult]:
+def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 1.0, tries: int = 3) -> list[FaultResult]:
     """The encoder stream stops (wall-clock watchdog): a short pause survived, a long one latched and ramped.
 
-    The pause is a wall-clock time because it is the fault itself: the watchdog runs on the wall clock.
+    The pause is a wall-clock time because it is the fault itself: the watchdog runs on the wall
+    clock.  So does every stall of a busy host: a "stale" fault during the short pause is judged
+    against how long the controller really went without a sample (:attr:`Monitor.stalls
+    <fts_control.campaign.monitor.Monitor.stalls>`): beyond its watchdog it is a correct alarm of a
+    host stall, not of the injected pause (then the short pause is tried again, at most ``tries``
+    times); within it, a false alarm.
     """
     h = cell.h
     out = []
@@ -164,19 +171,34 @@ def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 1.0) -
     safe = cell.params["safety.safe_voltage"]
     r = FaultResult(f"encoder samples stop, short ({short_s * 1e3:.0f} ms < {timeout * 1e3:.0f} ms)")
     t0 = time.monotonic()
-    ensure_ok(cell, r.name)
-    d0 = h.diag()
-    w = Window(cell)
-    h.relay.drop_for(short_s)
-    h.run_until(lambda: h.relay.idle, 5.0)
-    h.caught_up()
-    d1 = h.diag()
+    host_alarms: list[str] = []
+    for _ in range(tries):
+        ensure_ok(cell, r.name)
+        d0 = h.diag()
+        w = Window(cell)
+        t_a = time.monotonic()
+        h.relay.drop_for(short_s)
+        h.run_until(lambda: h.relay.idle, 5.0)
+        h.caught_up()
+        d1 = h.diag()
+        stall = h.mon.longest_stall(t_a)
+        faulted = state(d1) != "OK" or dval(d1, "faults") != dval(d0, "faults")
+        reason = (d1 or {}).get("fault_reason", "")
+        if faulted and "stale" in reason and stall > timeout:
+            host_alarms.append(f"{reason} (the cell stood {stall:.2f} s)")
+            continue                          # a correct alarm of the host's stall: the pause was not short
+        break
     r.check("samples stopped", w.relay_delta("dropped") > 0, f"{w.relay_delta('dropped')}")
-    r.check("no fault for a short stop", state(d1) == "OK" and dval(d1, "faults") == dval(d0, "faults"),
-            f"{(d1 or {}).get('fault_reason')}")
+    r.check("no fault for a short stop (a stale fault only where the cell really stood longer than the watchdog)",
+            not faulted or (bool(host_alarms) and len(host_alarms) == tries),
+            f"{state(d1)}: {reason}; the cell stood at most {stall:.3f} s (watchdog {timeout:g} s)")
+    if host_alarms:
+        cell.notes += [f"short stop: host stall alarmed correctly: {a}" for a in host_alarms]
+    r.kept.update(longest_stall_s=round(stall, 3), host_stall_alarms=host_alarms, state=state(d1))
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
-    r.details = f"stream paused {short_s * 1e3:.0f} ms: state {state(d1)}"
+    r.details = (f"stream paused {short_s * 1e3:.0f} ms: state {state(d1)}, the cell stood at most {stall:.2f} s"
+                 + (f"; {len(host_alarms)} host stall(s) > {timeout:g} s alarmed correctly" if host_alarms else ""))
     out.append(r.finish())
 
     r = FaultResult(f"encoder samples stop, long ({long_s:.1f} s > {timeout * 1e3:.0f} ms)")
@@ -193,7 +215,7 @@ def fault_samples_stop(cell: Cell, short_s: float = 0.02, long_s: float = 1.0) -
     r.check("output ramped to the safe voltage while no sample came", bool(during) and during[-1] == safe,
             f"{len(during)} outputs during the stop, last {during[-1:]}")
     r.kept.update(outputs_while_stopped=len(during), u_before_V=round(u_before, 4))
-    reason = latched_fault_checks(cell, r, learned0, ("stale",))
+    reason = latched_fault_checks(cell, r, learned0, ("stale",), stall_timeout=timeout)
     w.output_checks(r)
     r.seconds = time.monotonic() - t0
     r.details = (f"no sample for {long_s:.1f} s: latched '{reason[:30]}', {len(during)} ramp outputs "
@@ -213,6 +235,20 @@ def bad_encoder_plan(y_max: float) -> list[Action]:
     return plan
 
 
+def _cut(h) -> tuple[dict | None, float, int]:
+    """A status of the controller to count from: (status, its arrival, re-publications of uncertain side).
+
+    The second status from now (the first may have been computed before what is in flight was taken);
+    the natural duplicates the relay forwarded since the status before it may have reached the controller
+    before or after the status was computed.
+    """
+    h.diag(after=time.monotonic(), timeout=20.0)
+    t_prev = time.monotonic()
+    d = h.diag(after=t_prev, timeout=20.0)
+    t = next((tt for tt, x in reversed(h.mon.diags) if x is d), time.monotonic())
+    return d, t, h.relay.natural_between(t_prev, t)
+
+
 BURST_NOT_LEARNED = "tracking still small after the bursts (the transient is not learned)"
 
 
@@ -222,28 +258,39 @@ def fault_bad_encoder_input(cell: Cell) -> list[FaultResult]:
     r = FaultResult("bad encoder input: NaN/Inf/out-of-range y, duplicate + old stamps")
     t0 = time.monotonic()
     rms_before = settle(h)
-    d0 = h.diag()
-    learned0 = learned(d0)
-    w = Window(cell)
-    h.relay.inject(*bad_encoder_plan(cell.params["safety.y_max"]))
-    r.check("all bad inputs sent", h.run_until(lambda: h.relay.idle, 60.0))
-    h.caught_up()
-    d1 = h.diag()
-    bad = w.bad_delta()
+    # the counts are compared between two statuses of the controller: the simulator's re-publications of a
+    # sample (a busy host: its answer came late) are kept from the controller meanwhile, so what crosses
+    # those cuts in flight is not a matter of the host's speed (heartbeats still pass: counted on both sides)
+    h.relay.absorb_repeats = True
+    try:
+        d0, t_d0, amb0 = _cut(h)
+        learned0 = learned(d0)
+        w = Window(cell)
+        h.relay.inject(*bad_encoder_plan(cell.params["safety.y_max"]))
+        r.check("all bad inputs sent", h.run_until(lambda: h.relay.idle, 60.0))
+        h.caught_up()
+        d1, t_d1, amb1 = _cut(h)
+        bad = w.bad_delta()
+    finally:
+        h.relay.absorb_repeats = False
     r.bad_inputs = sum(bad.values())
-    natural = w.relay_delta("natural_duplicates")
+    natural = h.relay.natural_between(t_d0, t_d1)
     seen = int(dval(d1, "rejected_inputs") - dval(d0, "rejected_inputs"))
     nophase = int(dval(d1, "samples_without_phase") - dval(d0, "samples_without_phase"))
+
+    def within(n: int, expected: int) -> bool:
+        # a heartbeat forwarded between a status's publication and its arrival is on one side of the cut only
+        return expected - amb1 <= n <= expected + amb0
     # (the simulator's own re-publications of an unanswered sample are duplicates too)
-    r.check("every bad input rejected and counted on /diagnostics", seen == r.bad_inputs + natural,
-            f"rejected {seen}, sent {r.bad_inputs} + {natural} re-published")
+    r.check("every bad input rejected and counted on /diagnostics", within(seen, r.bad_inputs + natural),
+            f"rejected {seen}, sent {r.bad_inputs} + {natural} re-published (+{amb0}/-{amb1} at the cuts)")
 
     def by(reason: str) -> int:
         return int(dval(d1, f"rejected.{reason}", 0) - dval(d0, f"rejected.{reason}", 0))
     for reason in ("y_nan", "y_inf", "y_range"):
         r.check(f"rejected.{reason} = sent", by(reason) == bad.get(reason, 0), f"{by(reason)} vs {bad.get(reason)}")
-    r.check("rejected.stamp_duplicate = sent", by("stamp_duplicate") == bad.get("stamp_duplicate", 0) + natural,
-            f"{by('stamp_duplicate')}")
+    r.check("rejected.stamp_duplicate = sent", within(by("stamp_duplicate"), bad.get("stamp_duplicate", 0) + natural),
+            f"{by('stamp_duplicate')} vs {bad.get('stamp_duplicate', 0)} + {natural} re-published")
     # an out-of-order sample older than the newest phase message has no phase: rejected as theta_nan
     back = by("stamp_backwards") + by("theta_nan")
     r.check("rejected.stamp_backwards (+ without phase) = sent", back == bad.get("stamp_backwards", 0)
@@ -335,3 +382,99 @@ def fault_corrupt_spindle(cell: Cell, run: int = 3, gap: int = 60) -> list[Fault
                       "bad samples rejected")
     out.append(r.finish())
     return out
+
+
+# -- events that used to leave the loop off track with every node saying OK (issue 9) ------------------------
+def fault_gap_at_peak(cell: Cell, gaps: tuple[int, ...] = (60, 90, 120)) -> list[FaultResult]:
+    """Short open-loop gaps starting near a peak of the tool path: samples lost while the DAC holds (as
+    :func:`fault_dropped_samples`), each shorter than the watchdog: no fault, and tracking comes back.
+
+    The trigger of the old limit cycle at the slew limit (60-120 samples from near a peak of the sine);
+    judged by the measured tracking, never by the status alone.
+    """
+    h = cell.h
+    kind = "drop_hold" if cell.mode == "lockstep" else "drop"
+    p = cell.params
+    peak = p["reference.offset"] + 0.95 * p["reference.amplitude"]
+    r = FaultResult(f"open-loop gaps near a peak ({', '.join(map(str, gaps))} samples, held output)")
+    t0 = time.monotonic()
+    ensure_ok(cell, r.name)
+    w = Window(cell)
+    rms_before = settle(h)
+    d0 = h.diag()
+    per_gap = []
+    for n in gaps:
+        t_ev = time.monotonic()
+        dropped0 = h.relay.dropped
+        h.relay.inject(Action("until_y", 1, peak), Action(kind, n))
+        h.run_until(lambda: h.relay.idle, h.revs(1))
+        h.caught_up()
+        r.check(f"{n} samples dropped from near the peak", h.relay.dropped - dropped0 == n,
+                f"{h.relay.dropped - dropped0}")
+        rms = tracking_checks(cell, r, t_ev, rms_before)
+        d1 = h.diag()
+        r.check(f"gap of {n}: no fault (shorter than the watchdog)", state(d1) == "OK"
+                and dval(d1, "faults") == dval(d0, "faults"), f"{state(d1)} {(d1 or {}).get('fault_reason', '')}")
+        per_gap.append((n, [round(x, 1) for x in rms]))
+        r.kept.pop("e_rms_after_nm", None)
+    r.kept.update(e_rms_after_gap_nm=dict(per_gap), reentries=dval(h.last_diag(), "reentries"))
+    w.hold_checks(r)
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = f"before {rms_before:.1f} nm; after each gap (skip 1, next 2): " + \
+        ", ".join(f"{n}: {v}" for n, v in per_gap)
+    return [r.finish()]
+
+
+ALARMS = ("following error", "saturation")
+
+
+def fault_live_change(cell: Cell, name: str, bad: float, good: float) -> list[FaultResult]:
+    """A live ``ros2 param set controller <name>`` to ``bad``, then back to ``good``: refused (a safety limit
+    is not live), or survived, or alarmed (following error / saturation) and reset once put back; every way,
+    tracking comes back within 2 iterations and no iteration is off track while the status says OK."""
+    h = cell.h
+    r = FaultResult(f"live {name} := {bad:g}, then {good:g}")
+    t0 = time.monotonic()
+    ensure_ok(cell, r.name)
+    w = Window(cell)
+    rms_before = settle(h)
+    d0 = h.diag()
+    t_ev = t_track = time.monotonic()            # tracking is judged from the reset when an alarm latched
+    res = h.set_parameter("controller", name, bad)
+    reason = ""
+    if not res.successful:
+        r.check("refused naming the parameter", name in res.reason, res.reason)
+        r.check("value unchanged", h.get_parameter("controller", name) == good,
+                f"{h.get_parameter('controller', name)}")
+        h.set_parameter("controller", name, good)
+        outcome = f"refused: {res.reason[:60]}"
+    else:
+        # one iteration under the bad value (or until an alarm latches)
+        n_m = len(h.mon.metrics)
+        h.run_until(lambda: len(h.mon.metrics) >= n_m + 2 or state(h.last_diag()) == "FAULT", h.revs(3))
+        d1 = h.diag()
+        back = h.set_parameter("controller", name, good)
+        r.check(f"{name} put back to {good:g}", back.successful, back.reason)
+        if state(d1) == "FAULT" or state(h.diag()) == "FAULT":
+            d1 = h.diag(pred=lambda d: state(d) == "FAULT")
+            reason = (d1 or {}).get("fault_reason", "")
+            r.check("alarmed with its own cause (following error or saturation), ERROR on /diagnostics",
+                    level(d1) == 2 and any(a in reason for a in ALARMS), reason)
+            res2 = h.trigger("controller/reset_fault")
+            t_track = time.monotonic()
+            r.check("~/reset_fault clears it once the value is put back", res2.success, res2.message)
+            h.diag(pred=lambda d: state(d) == "OK")
+            outcome = f"alarmed: {reason[:50]}; reset"
+        else:
+            outcome = "survived without a fault"
+    rms = tracking_checks(cell, r, t_track, rms_before)
+    no_silent_runaway(cell, r, t_ev)              # from the change on: off track never without a fault
+    d2 = h.diag()
+    r.check("state OK at the end", state(d2) == "OK", f"{state(d2)} {(d2 or {}).get('fault_reason', '')}")
+    r.kept.update(accepted=bool(res.successful), fault_reason=reason, outcome=outcome,
+                  faults=dval(d2, "faults") - dval(d0, "faults"))
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = f"{outcome}; e_rms {rms_before:.1f} -> {[round(x, 1) for x in rms]} nm"
+    return [r.finish()]

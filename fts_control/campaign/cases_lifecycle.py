@@ -25,11 +25,17 @@ from .checks import (
     FaultResult,
     FileWatch,
     Window,
+    ensure_ok,
+    latched_fault_checks,
     learned,
+    level,
     rms_after,
+    settle,
     state,
+    status_honest,
     sup_check,
     tail,
+    tracking_checks,
     unlearned_rms,
 )
 from .harness import dval
@@ -325,7 +331,8 @@ def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultR
     # the new supervisor announces iteration 0 at start, then 1, 2 at the next indexes: by its second
     # metrics, the controller must have learned again
     h.run_until(lambda: len(h.metrics_after(t_restart)) >= 2, h.revs(2, margin=8.0))
-    h.run_until(lambda: learned(h.last_diag()) > learned_down, 3.0)
+    # (a status that shows it: 1 Hz, late by seconds on a busy host)
+    h.run_until(lambda: learned(h.last_diag()) > learned_down, 20.0)
     d2 = h.last_diag()
     r.check("metrics continue after the restart", len(h.metrics_after(t_restart)) >= 1)
     r.check(SUPERVISOR_RESTART, learned(d2) > learned_down,
@@ -337,4 +344,101 @@ def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultR
     w.output_checks(r, ("controller", "simulator", "supervisor"))
     r.seconds = time.monotonic() - t0
     r.details = f"learned {learned0} -> {learned_down} (no supervisor) -> {learned(d2)} (restarted)"
+    return [r.finish()]
+
+
+# -- the operator's transitions (issue 9: recovery that works, a status that tells the truth) -----------------
+def fault_deactivate_activate(cell: Cell) -> list[FaultResult]:
+    """``ros2 lifecycle set controller deactivate``, then ``activate``: the output ramps to the safe voltage and
+    the status says so; once active again it tracks (no latched stale / missing-samples fault), and the
+    lifecycle state and /diagnostics never disagree about whether the output is on."""
+    h = cell.h
+    safe = cell.params["safety.safe_voltage"]
+    r = FaultResult("lifecycle deactivate, then activate (re-entry, no latched fault, honest status)")
+    t0 = time.monotonic()
+    ensure_ok(cell, r.name)
+    w = Window(cell)
+    rms_before = settle(h)
+    d0 = h.diag()
+    learned0 = learned(d0)
+    n_diag0 = len(h.mon.diags)
+    t_ev = time.monotonic()
+    r.check("deactivate accepted", h.lifecycle("controller", "deactivate"))
+    r.check("lifecycle state inactive", h.lifecycle_state("controller") == "inactive")
+    d1 = h.diag(pred=lambda d: d.get("active") == "False")
+    r.check("/diagnostics: inactive, output off", d1 is not None and d1.get("output_on") == "False",
+            f"{(d1 or {}).get('active')} / {(d1 or {}).get('output_on')}")
+
+    def at_safe() -> bool:
+        last = h.mon.u[-200:]
+        return len(last) == 200 and all(u == safe for u in last)
+    r.check("output ramped to the safe voltage while inactive", h.run_until(at_safe, h.revs(1)),
+            f"last {list(h.mon.u[-3:])}")
+    h.run_samples(int(0.5 * cell.params["samples_per_iteration"]), timeout=h.revs(1))   # stamps go on meanwhile
+    t_act = time.monotonic()
+    r.check("activate accepted", h.lifecycle("controller", "activate"))
+    r.check("lifecycle state active", h.lifecycle_state("controller") == "active")
+    d2 = h.diag(after=t_act, pred=lambda d: d.get("active") == "True")
+    r.check("no fault latched by the reactivation (stale / missing samples)", state(d2) in ("OK", "WAITING")
+            and dval(d2, "faults") == dval(d0, "faults"), f"{state(d2)} {(d2 or {}).get('fault_reason', '')}")
+    r.check("/diagnostics: active, output on", d2 is not None and d2.get("output_on") == "True",
+            f"{(d2 or {}).get('output_on')}")
+    rms = tracking_checks(cell, r, t_act, rms_before)
+    h.run_until(lambda: learned(h.last_diag()) > learned0, h.revs(3))
+    sup_check(cell, r, "learning resumes after the reactivation", learned(h.last_diag()) > learned0,
+              f"{learned0} -> {learned(h.last_diag())}")
+    honest = [d for _, d in h.mon.diags[n_diag0:]]
+    liars = [d for d in honest if not status_honest(d)]
+    r.check("every status honest (output_on = active and not faulted)", not liars,
+            f"{[(d.get('active'), d.get('state'), d.get('output_on')) for d in liars[:3]]}")
+    r.kept.update(statuses=len(honest), learned_before=learned0, learned_after=learned(h.last_diag()),
+                  reentries=dval(h.last_diag(), "reentries"), t_inactive_s=round(t_act - t_ev, 2))
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = (f"inactive {t_act - t_ev:.1f} s at {safe} V, active again: {state(d2)}; e_rms {rms_before:.1f} -> "
+                 f"{[round(x, 1) for x in rms]} nm")
+    return [r.finish()]
+
+
+def fault_reset_while_spindle_stopped(cell: Cell) -> list[FaultResult]:
+    """``~/reset_fault`` while the spindle still stands is refused with the reason (the fault stays latched, the
+    output at the safe voltage); once the spindle runs again the reset is accepted and tracking comes back."""
+    h = cell.h
+    safe = cell.params["safety.safe_voltage"]
+    rpm = cell.params["spindle.rpm"]
+    r = FaultResult("reset_fault while the spindle stands: refused")
+    t0 = time.monotonic()
+    ensure_ok(cell, r.name)
+    w = Window(cell)
+    rms_before = settle(h)
+    learned0 = learned(h.diag())
+    res = h.set_parameter("simulator", "spindle.rpm", 0.0)
+    r.check("spindle stopped (SetParameters accepted)", res.successful, res.reason)
+    refusal: dict[str, str] = {}
+
+    def at_safe() -> bool:
+        last = h.mon.u[-200:]
+        return len(last) == 200 and all(u == safe for u in last)
+
+    def refused_then_restart() -> None:
+        h.run_until(at_safe, h.revs(1))
+        res1 = h.trigger("controller/reset_fault")
+        refusal["message"] = res1.message
+        r.check("reset_fault refused while the spindle stands", not res1.success, res1.message)
+        r.check("the refusal names the cause (spindle)", "spindle" in res1.message, res1.message)
+        h.run_samples(int(0.2 * cell.params["samples_per_iteration"]), timeout=h.revs(1))
+        d = h.diag()
+        r.check("still latched after the refused reset", state(d) == "FAULT" and level(d) == 2, f"{state(d)}")
+        r.check("output still at the safe voltage", at_safe(), f"last {list(h.mon.u[-3:])}")
+        r.check("status honest: output off", status_honest(d) and (d or {}).get("output_on") == "False",
+                f"{(d or {}).get('output_on')}")
+        res2 = h.set_parameter("simulator", "spindle.rpm", rpm)
+        r.check("spindle restarted", res2.successful, res2.reason)
+    reason = latched_fault_checks(cell, r, learned0, ("spindle stopped",), None, refused_then_restart)
+    rms = tracking_checks(cell, r, time.monotonic(), rms_before)
+    r.kept.update(refusal=refusal.get("message", ""), fault_reason=reason)
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    r.details = (f"refused: '{refusal.get('message', '')[:60]}'; after the spindle ran and the reset: e_rms "
+                 f"{[round(x, 1) for x in rms]} nm")
     return [r.finish()]

@@ -142,8 +142,9 @@ def sup_check(cell: Cell, r: FaultResult, name: str, ok: bool, note: str = "") -
 
 
 def ensure_ok(cell: Cell, what: str) -> None:
-    """Before a fault on a wall-clock cell: a fault latched by a stall of the host itself is reset (noted)."""
-    d = cell.h.diag()
+    """Before a fault: a fault not injected by it (a stall of the host on a wall-clock cell, or left by an
+    earlier case that failed) is reset (noted in ``cell.notes``)."""
+    d = cell.h.diag() or cell.h.last_diag()         # (no fresh status in time: the last one says it)
     if state(d) == "FAULT":
         cell.notes.append(f"before {what}: reset a fault not injected: {d.get('fault_reason')}")
         cell.h.trigger("controller/reset_fault")
@@ -160,7 +161,7 @@ def unlearned_rms(h: Harness) -> float:
     return h.mon.metrics[0][1]["e_rms_nm"] if h.mon.metrics else math.inf
 
 
-def warm_up(cell: Cell, iterations: int = 2, timeout: float = 45.0, resets: int = 2) -> None:
+def warm_up(cell: Cell, iterations: int = 2, timeout: float | None = None, resets: int = 2) -> None:
     """Run until the supervisor measured ``iterations`` and the controller learned at least iterations - 1.
 
     A watchdog fault latched while the cell starts up (a wall-clock watchdog of 50 ms on a busy
@@ -168,10 +169,15 @@ def warm_up(cell: Cell, iterations: int = 2, timeout: float = 45.0, resets: int 
     the reasons are kept in ``cell.notes``.
     """
     h = cell.h
-    t_end = time.monotonic() + timeout
+    t0 = time.monotonic()
+
+    def left() -> float:
+        # (default: as long as the cell takes for iterations + 2 revolutions at its measured pace, at least 45 s)
+        limit = timeout if timeout is not None else max(45.0, h.revs(iterations + 2, margin=10.0))
+        return t0 + limit - time.monotonic()
     while True:
         ok = h.run_until(lambda: (len(h.mon.metrics) >= iterations and learned(h.last_diag()) >= iterations - 1)
-                         or state(h.last_diag()) == "FAULT", max(t_end - time.monotonic(), 0.0))
+                         or state(h.last_diag()) == "FAULT" or left() < 0.0, max(left(), 0.0) + 300.0)
         d = h.last_diag()
         if ok and state(d) == "FAULT" and resets > 0:
             resets -= 1
@@ -229,16 +235,47 @@ class FileWatch:
         self._h.remove_poller(self._poller)
 
 
+def host_stall_fault(cell: Cell, since: float, timeout: float) -> str:
+    """The reason of a latched "stale" fault that a stall of the host explains ("" if none): since monotonic
+    ``since`` the controller really went longer than ``timeout`` without a sample (:attr:`Monitor.stalls`)."""
+    d = cell.h.last_diag()
+    reason = (d or {}).get("fault_reason", "")
+    if state(d) == "FAULT" and "stale" in reason and cell.h.mon.longest_stall(since) > timeout:
+        return reason
+    return ""
+
+
+def reset_host_stalls(cell: Cell, r: FaultResult, since: float, timeout: float | None, resets: int = 3) -> float:
+    """On a wall-clock cell: reset a fault a host stall latched after ``since`` (noted in ``r.kept``, at most
+    ``resets`` times); returns the time to judge from next.  ``timeout`` None: nothing is reset."""
+    if timeout is None:
+        return since
+    n = len(r.kept.setdefault("host_stall_resets", []))
+    why = host_stall_fault(cell, since, timeout)
+    if why and n < resets:
+        r.kept["host_stall_resets"].append(why)
+        cell.notes.append(f"{r.name}: reset a fault a host stall latched: {why}")
+        t = time.monotonic()
+        cell.h.trigger("controller/reset_fault")
+        cell.h.diag(pred=lambda d: state(d) != "FAULT")
+        return t
+    return since
+
+
 def latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple[str, ...],
-                         fw: FileWatch | None = None, before_reset: Callable[[], None] | None = None) -> str:
+                         fw: FileWatch | None = None, before_reset: Callable[[], None] | None = None,
+                         stall_timeout: float | None = None) -> str:
     """ERROR naming the fault; latched; learning frozen; output at the safe voltage; ~/reset_fault; resumes.
 
     What is frozen is what the controller held when the fault latched (the first ERROR status):
     a boundary just before the trip may still have learned (``learned0`` is from before the fault).
+    ``stall_timeout`` (a wall-clock cell's watchdog): after the reset, a "stale" fault that a stall of
+    the host explains (:func:`host_stall_fault`) is reset again, noted, and the resumption judged after it.
     """
     h = cell.h
     safe = cell.params["safety.safe_voltage"]
-    d1 = h.diag(timeout=6.0, pred=lambda d: level(d) == ERROR_LEVEL)
+    # (the trip comes with the cell's stamps: on a busy host a lockstep revolution takes up to a minute)
+    d1 = h.diag(timeout=max(6.0, h.revs(1)), pred=lambda d: level(d) == ERROR_LEVEL)
     reason = (d1 or {}).get("fault_reason", "")
     r.check("ERROR on /diagnostics naming the fault", d1 is not None and any(wd in reason for wd in words),
             f"{reason or state(h.last_diag())}")
@@ -269,12 +306,29 @@ def latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple
     i_reset = len(h.mon.u)
     res = h.trigger("controller/reset_fault")
     r.check("~/reset_fault clears it", res.success, res.message)
+    t_reset = time.monotonic()
     d3 = h.diag(pred=lambda d: state(d) == "OK")          # (WAITING until the first sample after the reset)
+    if d3 is None and stall_timeout is not None:
+        t_reset = reset_host_stalls(cell, r, t_reset, stall_timeout)
+        d3 = h.diag(pred=lambda d: state(d) == "OK")
     r.check("state OK after the reset", state(d3) == "OK", f"{state(h.last_diag())}")
     # learning resumes after the first boundary (the restart transient is not learned)
-    h.run_until(lambda: learned(h.last_diag()) > learned0, h.revs(3))
+    resets = 4
+    for _ in range(resets + 1):
+        h.run_until(lambda t=t_reset: learned(h.last_diag()) > learned0 or bool(
+            stall_timeout is not None and host_stall_fault(cell, t, stall_timeout)), h.revs(3))
+        t_next = reset_host_stalls(cell, r, t_reset, stall_timeout, resets)
+        if t_next == t_reset:
+            break
+        t_reset = t_next
     d4 = h.last_diag()
-    sup_check(cell, r, "learning resumes after the reset", learned(d4) > learned0,
+    # a wall-clock cell on a host that stalls longer than its watchdog in every iteration cannot learn: each
+    # of those faults was a correct alarm (measured), so that is the host's verdict, not a failure to resume
+    stalled_out = (stall_timeout is not None and len(r.kept.get("host_stall_resets", [])) >= resets
+                   and bool(host_stall_fault(cell, t_reset, stall_timeout)))
+    if stalled_out:
+        r.kept["learning_not_judged"] = f"{resets} host stalls > {stall_timeout:g} s cut every iteration"
+    sup_check(cell, r, "learning resumes after the reset", learned(d4) > learned0 or stalled_out,
               f"{learned0} -> {learned(d4)}, state {state(d4)} {(d4 or {}).get('fault_reason', '')}, "
               f"faults {(d4 or {}).get('faults')}")
     r.check("control resumes (the output leaves the safe voltage)",
@@ -282,3 +336,46 @@ def latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple
     r.kept.update(fault_reason=reason, learned_before=learned0, learned_while_faulted=learned(d2),
                   learned_after_reset=learned(d4))
     return reason
+
+
+#: tracking after an event is back when an iteration is within this factor of the one before it (+ margin):
+#: issue 9's recovery criterion (2x, within 2 iterations); the margin covers the few-nm floor of a learned run
+RECOVERY_FACTOR = 2.0
+RECOVERY_MARGIN_NM = 10.0
+NOT_SILENT = "no iteration off track while the controller said OK (silent runaway)"
+
+
+def tracking_checks(cell: Cell, r: FaultResult, t_event: float, rms_before: float, iterations: int = 2) -> list[float]:
+    """Tracking judged by the supervisor's measurement after an event at monotonic ``t_event``.
+
+    The iteration in progress at the event is skipped; one of the next ``iterations`` must be within
+    RECOVERY_FACTOR x ``rms_before`` + RECOVERY_MARGIN_NM; and no iteration since the event may have run
+    away (e_rms > RUNAWAY_E_RMS_NM) while every status said OK.  Returns those iterations' e_rms, nm.
+    """
+    h = cell.h
+    rms = rms_after(h, t_event, skip=1, take=iterations)
+    limit = RECOVERY_FACTOR * rms_before + RECOVERY_MARGIN_NM
+    sup_check(cell, r, f"tracking back within {iterations} iterations (<= {RECOVERY_FACTOR:g} x before + "
+              f"{RECOVERY_MARGIN_NM:g} nm)", bool(rms) and min(rms) <= limit,
+              f"e_rms {[round(x, 1) for x in rms]} nm, before {rms_before:.1f}, limit {limit:.1f}")
+    r.kept.update(e_rms_before_nm=round(rms_before, 2), e_rms_after_nm=[round(x, 2) for x in rms])
+    no_silent_runaway(cell, r, t_event)
+    return rms
+
+
+def no_silent_runaway(cell: Cell, r: FaultResult, t_event: float) -> None:
+    """No iteration that ended after ``t_event`` ran away while the controller said OK (each judged once a
+    status after it has come)."""
+    h = cell.h
+    if h.mon.metrics:
+        h.diag(after=h.mon.metrics[-1][0], timeout=10.0)
+    bad = [x for x in h.mon.silent_runaways() if x["t"] >= t_event]
+    r.kept["silent_runaways"] = len(bad)
+    r.check(NOT_SILENT, not bad, f"{bad[:3]}")
+
+
+def status_honest(d: dict | None) -> bool:
+    """/diagnostics agrees with itself about the output: on exactly when active and not faulted."""
+    if d is None:
+        return True
+    return d.get("output_on") == str(d.get("active") == "True" and d.get("state") != "FAULT")

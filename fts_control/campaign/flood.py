@@ -212,7 +212,7 @@ def run_case(env: dict, iterations: int = 4, separate: bool = False, topic: str 
                    metrics={it: {k: probe.metrics[it].get(k) for k in ("e_max_true_nm", "e_rms_true_nm", "samples")}
                             for it in sorted(probe.metrics)},
                    controller={k: v for k, v in probe.status.get("controller", {}).items()
-                               if k.startswith(("rejected", "dropped", "door", "callback", "_message", "flood"))},
+                               if k.startswith(("rejected", "dropped", "door", "callback", "_message", "intake"))},
                    simulator={k: v for k, v in probe.status.get("simulator", {}).items()
                               if k in ("credit_waits", "credit_wait_s", "resent_samples", "stale_commands")},
                    supervisor={k: v for k, v in probe.status.get("supervisor", {}).items()

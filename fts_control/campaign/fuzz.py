@@ -1,7 +1,7 @@
 """The fuzz campaign: random and malformed messages and calls from a peer on the cell's domain, kill -9 restarts.
 
     python -m fts_control.fuzz_report [--messages 10000] [--restarts 20] [--seed N] [--domain N]
-                                      [--details FILE] [--dds-profile FILE|none]
+                                      [--details FILE] [--dds-profile FILE|none] [--restart-timeout S]
 
 The cell runs as three processes (:class:`~fts_control.campaign.processes.Cell`: simulator,
 controller with persistence, supervisor; no relay: the controller takes the simulator's topics
@@ -19,7 +19,10 @@ itself) on a private domain of this host.  This process is the peer: over DDS it
 
 drawn with hypothesis strategies (``@given(st.data())``, one action per example, seeded).  At
 random moments it kills the controller (SIGKILL), restarts it and measures the seconds from the
-new process's start until its commands flow again (the fuzzing pauses meanwhile).
+new process's start until its commands flow again (the fuzzing pauses meanwhile), split afterwards at
+the new process's own log stamp of "active: output on" into start-up and rejoin (DDS); a restart
+without a command within ``--restart-timeout`` is failed: the graph and the nodes' statuses are kept
+with it, and the process is asked for its stacks (SIGABRT; the cell runs with PYTHONFAULTHANDLER).
 
 Meanwhile the campaign's monitor (:mod:`~fts_control.campaign.monitor`) checks every command of
 the controller (finite, within [u_min, u_max], slew-limited; the first step of a restarted
@@ -37,7 +40,9 @@ restarted).  A node process that ends without being killed is a *node death*: re
 actions before it and the tail of its log (the traceback), then restarted.
 
 Last line: JSON with ``messages``, ``calls``, ``node_deaths``, ``out_of_range_outputs``,
-``slew_violations``, ``silent_runaways``, ``restart_seconds_max`` (and the details behind them).
+``slew_violations``, ``silent_runaways``, ``restart_seconds_max`` (None when a restart failed),
+``restarts`` (and the details behind them; calls sent to a controller the campaign then killed are
+``calls_lost_to_restarts``, not unanswered).
 """
 from __future__ import annotations
 
@@ -46,6 +51,7 @@ import json
 import math
 import os
 import random
+import signal
 import struct
 import sys
 import tempfile
@@ -64,7 +70,9 @@ DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: commands stopped this long (wall) while every node lives: a stall (the controller may wait lockstep.wait = 5 s)
 STALL_S = 8.0
 #: a restarted controller that sends no command within this long has not come back
-RESTART_TIMEOUT = 120.0
+RESTART_TIMEOUT = 60.0
+#: a restart still without a command this long: the graph and the statuses are kept with it (what held it)
+SLOW_RESTART_S = 8.0
 #: a fuzzed call unanswered this long is recorded (the nodes answer in 20-60 ms here)
 CALL_TIMEOUT = 3.0
 #: the marker of the fuzzer's own /diagnostics statuses (hardware_id), so the monitor skips them
@@ -169,8 +177,8 @@ def draw_names(data, S, layout: tuple[str, ...]) -> list[str]:
         return list(layout)
     if kind == "shuffled":
         return list(data.draw(st.permutations(list(layout) + ["fts_z"])))
-    if kind == "long":
-        return [data.draw(S["text"])] * data.draw(st.sampled_from((300, 5000)))
+    if kind == "long":          # many short names (one long string is the text strategy's): messages stay < 1 MB
+        return [data.draw(st.text(max_size=12))] * data.draw(st.sampled_from((300, 5000)))
     if kind == "empty":
         return []
     return [data.draw(S["text"]) for _ in range(data.draw(st.integers(0, 5)))]
@@ -273,6 +281,8 @@ class FuzzResult:
     node_status: dict = field(default_factory=dict)
     dds_profile: str = ""
     fake_acknowledger: dict = field(default_factory=dict)
+    spindle_ahead: dict = field(default_factory=dict)
+    lost_to_restarts: int = 0
     seconds: float = 0.0
 
     def totals(self) -> dict:
@@ -283,15 +293,22 @@ class FuzzResult:
                 "silent_runaways": len(self.silent_runaways),
                 "restart_seconds_max": round(max(rs), 2) if rs and not failed else None,
                 "restarts": len(self.restarts), "restarts_failed": len(failed),
-                "restart_seconds": [round(x, 2) for x in rs], "stalls": len(self.stalls),
-                "unanswered_calls": sum(self.unanswered_by.values()), "malformed_messages": self.malformed,
+                "restart_seconds": [round(x, 2) for x in rs],
+                "restart_startup_seconds": [r.get("startup_s") for r in self.restarts],
+                "restart_rejoin_seconds_max": max((r["rejoin_s"] for r in self.restarts if "rejoin_s" in r),
+                                                  default=None),
+                "stalls": len(self.stalls),
+                "unanswered_calls": sum(self.unanswered_by.values()), "calls_lost_to_restarts": self.lost_to_restarts,
+                "malformed_messages": self.malformed,
                 "outputs_checked": self.outputs_checked, "iterations_measured": self.iterations_measured,
                 "eta_violations": self.eta_violations, "campaign_errors": len(self.campaign_errors),
                 "fake_acknowledger_stalls": self.fake_acknowledger.get("stalled"),
+                "spindle_ahead_slows": self.spindle_ahead.get("slowed"),
                 "dds_profile": self.dds_profile, "seconds": round(self.seconds, 1)}
 
     def details(self) -> dict:
         return {"totals": self.totals(), "fake_acknowledger": self.fake_acknowledger,
+                "spindle_ahead": self.spindle_ahead,
                 "by_target": dict(self.by_target), "node_deaths": self.node_deaths,
                 "stalls": self.stalls, "unanswered_by": dict(self.unanswered_by), "unanswered": self.unanswered,
                 "restarts": self.restarts,
@@ -318,7 +335,9 @@ class Fuzzer:
         self.types: dict[str, Any] = {}
         self.services: list[tuple[str, str, Any]] = []    # (node, service name, type)
         self.killed_by_us: set[str] = set()
-        self.last_progress = time.monotonic()
+        self.restart_timeout = RESTART_TIMEOUT
+        self.pending: deque = deque()                     # calls sent, answers not yet taken
+        self.last_progress = self.t0 = time.monotonic()
         self._n_seen = 0
         self._isolate_own_messages()
 
@@ -372,15 +391,20 @@ class Fuzzer:
         """The campaign's own subscriptions skip the fuzzer's messages (their bytes; /diagnostics by marker)."""
         h, own = self.h, self.own
 
-        def skip_own(sub, handler, key):
+        def skip_own(sub, handler, key, foreign=None):
             def f(raw):
                 if raw in own:
                     own.skipped[key] += 1
                     return
+                if foreign is not None and foreign(raw):
+                    own.skipped[key + " (not the controller's layout)"] += 1
+                    return
                 handler(raw)
             sub.callback = f
             h.loop.replace(sub, f)
-        skip_own(h.mon.sub_cmd, h.mon.on_command, "command")
+        from .relay import COMMAND
+        # (the controller packs every command in one layout: anything else on the topic is not its)
+        skip_own(h.mon.sub_cmd, h.mon.on_command, "command", foreign=lambda raw: COMMAND.wire.unpack(raw) is None)
         skip_own(h.relay.sub_enc, h.relay.on_encoder, "encoder")
         skip_own(h.relay.sub_spd, h.relay.on_spindle, "spindle")
         for sub in h.node.subscriptions:
@@ -449,9 +473,10 @@ class Fuzzer:
     def release_acks(self) -> None:
         """Every progress frame_id the fuzzer used says 'leaving' (-2): no fake acknowledger holds the cell.
 
-        Any progress message with a new frame_id and a finite position joins the simulator's lockstep credit
-        as an acknowledger that never acknowledges (:meth:`probe_fake_acknowledger` measures what that does);
-        the fuzzer releases its own at once, to go on fuzzing the rest."""
+        The simulator counts progress only from a publisher of one of ``lockstep.acknowledger_nodes`` whose
+        node the frame_id names (the GID in the message info), so the fuzzer's are dropped (``rejected.progress``)
+        and hold nothing (:meth:`probe_fake_acknowledger` measures that); the '-2' stays, harmless, in case a
+        cell runs without that check (``lockstep.acknowledger_nodes: *`` and no message info)."""
         from sensor_msgs.msg import JointState
         for name in sorted(self.ack_names):
             m = JointState(name=["taken"], position=[-2.0])
@@ -473,7 +498,8 @@ class Fuzzer:
         moved = h.run_until(lambda: len(h.mon.u) > n + 2000, wait)
         rec = {"stalled": not moved, "commands_in_window": len(h.mon.u) - n,
                "simulator": {k: v for k, v in h.mon.others.get(f"{self.ns}/simulator", {}).items()
-                             if k in ("acknowledgers", "credit_waits", "credit_wait_s", "acknowledgers_lost")}}
+                             if k in ("acknowledgers", "credit_waits", "credit_wait_s", "acknowledgers_lost",
+                                      "acknowledgers_timed_out", "rejected.progress")}}
         self.release_acks()
         rec["released"] = h.run_until(lambda: len(h.mon.u) > n + 2000, 10.0)
         rec["seconds"] = round(time.monotonic() - t0, 2)
@@ -577,27 +603,67 @@ class Fuzzer:
 
     # calls ---------------------------------------------------------------------------------------------------
     def call(self, data) -> None:
+        """One call, sent without waiting: the answer (or its absence, after CALL_TIMEOUT) is taken by
+        :meth:`collect` (a node blocked in a lockstep wait answers late; the fuzzing does not wait for it)."""
         from hypothesis import strategies as st
         node, name, srv = data.draw(st.sampled_from(self.services))
         req = self.request(data, node, name, srv)
-        # (drawn before the call: what is drawn must not depend on the answer)
-        recover = name.endswith("/change_state") and data.draw(st.integers(0, 2)) == 0
         self.recent.append(f"call {name}: {_short(req)}")
         self.r.calls += 1
         self.r.by_target[name.rsplit("/", 1)[-1]] += 1
-        res = self._call(srv, name, req)
-        if res is None:
-            if self.cell.procs[node].alive():
-                key = f"{node}/{name.rsplit('/', 1)[-1]}"
-                self.r.unanswered_by[key] += 1
-                if self.r.unanswered_by[key] <= 3:
-                    self.r.unanswered.append({"service": name, "request": _short(req, 400),
-                                              "log": _tail(self.cell.procs[node].log(), 400)})
+        self._send(srv, name, req, node, fuzz=True)
+
+    def _client(self, srv, name: str):
+        h = self.h
+        cli = h._clients.get(name)
+        if cli is None:
+            cli = h._clients[name] = h.node.create_client(srv, name)
+        return cli
+
+    def _send(self, srv, name: str, req, node: str, fuzz: bool) -> None:
+        cli = self._client(srv, name)
+        if not cli.service_is_ready() and not self.h.run_until(cli.service_is_ready, CALL_TIMEOUT):
+            self._unanswered(node, name, req, "service not available")
             return
-        if name.endswith(("/set_parameters", "/set_parameters_atomically")):
-            self._put_back(node, req, res)
-        if recover:
-            self.ensure_active()                     # else messages reach it in whatever state it is left
+        gen = self.cell.procs[node].generation          # (a call to a process killed since is not 'unanswered')
+        self.pending.append((cli.call_async(req), time.monotonic() + CALL_TIMEOUT, node, name, req, cli, fuzz, gen))
+
+    def collect(self, wait: float = 0.0) -> None:
+        """Answers of the calls sent; the unanswered ones after CALL_TIMEOUT (``wait``: for all of them)."""
+        t_end = time.monotonic() + wait
+        while self.pending:
+            fut, deadline, node, name, req, cli, fuzz, gen = self.pending[0]
+            if not fut.done():
+                now = time.monotonic()
+                if now < deadline:
+                    if now >= t_end:
+                        return
+                    until = min(deadline, t_end)
+                    self.h.run_until(lambda f=fut, u=until: f.done() or time.monotonic() >= u, max(until - now, 0.0))
+                    continue
+                cli.remove_pending_request(fut)
+                self.pending.popleft()
+                if gen != self.cell.procs[node].generation:
+                    self.r.lost_to_restarts += 1       # sent to the process the campaign killed
+                else:
+                    self._unanswered(node, name, req, "no answer")
+                continue
+            self.pending.popleft()
+            res = fut.result()
+            if fuzz and res is not None and name.endswith(("/set_parameters", "/set_parameters_atomically")):
+                self._put_back(node, req, res)
+
+    def _unanswered(self, node: str, name: str, req, why: str) -> None:
+        if not self.cell.procs[node].alive() or node in self.killed_by_us:
+            return
+        key = f"{node}/{name.rsplit('/', 1)[-1]}"
+        if any(p.value.type > 9 for p in getattr(req, "parameters", ())):
+            key += " (a ParameterValue.type > 9)"       # rclpy raises ValueError in the service: no answer
+        self.r.unanswered_by[key] += 1
+        if self.r.unanswered_by[key] <= 3:
+            self.r.unanswered.append({"service": name, "why": why, "t_s": round(time.monotonic() - self.t0, 1),
+                                      "request": _short(req, 400),
+                                      "log": _tail(self.cell.procs[node].log(), 400)})
 
     def request(self, data, node: str, name: str, srv):
         from hypothesis import strategies as st
@@ -623,10 +689,9 @@ class Fuzzer:
         return req
 
     def _call(self, srv, name: str, req, timeout: float = CALL_TIMEOUT):
+        """A call of the campaign's own (bookkeeping), waited for; None without an answer."""
         h = self.h
-        cli = h._clients.get(name)
-        if cli is None:
-            cli = h._clients[name] = h.node.create_client(srv, name)
+        cli = self._client(srv, name)
         if not h.run_until(cli.service_is_ready, timeout):
             return None
         fut = cli.call_async(req)
@@ -650,7 +715,31 @@ class Fuzzer:
         back = SetParameters.Request(parameters=[_parameter(n, self.params[node][n]) for n in names])
         for n in names:
             self.r.accepted_parameters[f"{node}:{n}"] += 1
-        self._call(SetParameters, f"{self.ns}/{node}/set_parameters", back)
+        self._send(SetParameters, f"{self.ns}/{node}/set_parameters", back, node, fuzz=False)
+
+    def rate(self, seconds: float) -> float:
+        """Controller commands per second (wall) over the next ``seconds``."""
+        h = self.h
+        n, t0 = len(h.mon.u), time.monotonic()
+        h.run_until(lambda: False, seconds)
+        return (len(h.mon.u) - n) / max(time.monotonic() - t0, 1e-9)
+
+    def probe_spindle_ahead(self, samples: int = 10, window: float = 6.0) -> dict:
+        """One ``spindle`` message of a peer stamped ``samples`` ahead of the stream (within
+        max_extrapolation, plausible): the cell's rate before and after it (released by a restart)."""
+        from .relay import SPINDLE
+        before = self.rate(3.0)
+        self.publish("spindle", SPINDLE.wire.pack(self.ref_ns() + samples * TS_NS, (1.0, 4.0 * math.pi)))
+        after = self.rate(window)
+        d = self.h.mon.others.get(f"{self.ns}/controller", {})
+        rec = {"samples_ahead": samples, "commands_per_s_before": round(before), "commands_per_s_after": round(after),
+               "controller": {k: v for k, v in d.items() if k.startswith(("phase_", "rejected.", "state", "fault"))}}
+        rec["slowed"] = after < 0.2 * before
+        if rec["slowed"]:
+            self.restart(reason="release after the spindle probe", measure=False)
+        self.log(f"# one spindle message {samples} samples ahead, from a peer: {round(before)} -> {round(after)} "
+                 f"commands/s{' (released by a controller restart)' if rec['slowed'] else ''}")
+        return rec
 
     # lifecycle --------------------------------------------------------------------------------------------
     def controller_state(self, tries: int = 3) -> int | None:
@@ -665,12 +754,13 @@ class Fuzzer:
                 return None
         return None
 
-    def ensure_active(self) -> None:
-        """configure / activate the controller as needed; a finalized (or mute) one is restarted."""
+    def ensure_active(self, tries: int = 3) -> None:
+        """configure / activate the controller as needed; a finalized one is restarted, and a mute one (no
+        answer in ``tries`` calls) too when ``tries`` > 1."""
         from lifecycle_msgs.srv import ChangeState
         for _ in range(4):
-            state = self.controller_state()
-            if state == 3:
+            state = self.controller_state(tries)
+            if state == 3 or (state is None and tries <= 1):
                 return
             if state is None or state == 4:
                 self.r.lifecycle_recoveries["restarted (" + LIFECYCLE_STATES.get(state, "no answer") + ")"] += 1
@@ -696,15 +786,38 @@ class Fuzzer:
         h.run_until(lambda: False, max(down, 0.05))
         h.mon.restart_pending = True
         n0 = len(h.mon.u)
-        t0 = time.monotonic()
+        t0, t0_wall = time.monotonic(), time.time()
         ctl.start()
         self.killed_by_us.discard("controller")
-        ok = h.run_until(lambda: len(h.mon.u) > n0 or not ctl.alive(), RESTART_TIMEOUT)
+        slow: dict = {}
+
+        def look() -> None:                 # a slow rejoin: what the graph and the nodes' statuses say then
+            if not slow and time.monotonic() - t0 >= SLOW_RESTART_S:
+                ns = self.ns
+                slow.update(graph=self.controller_in_graph(),
+                            controller={k: v for k, v in h.mon.others.get(f"{ns}/controller", {}).items()
+                                        if not k.startswith("intake.spindle")},
+                            controller_status_age_s=round(time.monotonic()
+                                                          - h.mon.others_time.get(f"{ns}/controller", 0.0), 1),
+                            simulator=dict(h.mon.others.get(f"{ns}/simulator", {})))
+        poller = h.add_poller(look, 0.5)
+        ok = h.run_until(lambda: len(h.mon.u) > n0 or not ctl.alive(), self.restart_timeout)
+        h.remove_poller(poller)
         back = ok and len(h.mon.u) > n0
         rec = {"reason": reason, "exit_code": code, "down_s": round(t0 - t_kill, 2),
-               "seconds": round(time.monotonic() - t0, 3) if back else None}
+               "seconds": round(time.monotonic() - t0, 3) if back else None,
+               "generation": ctl.generation, "started_wall": t0_wall,
+               "first_command_wall": time.time() if back else None}
+        if slow:
+            rec["at_slow_s"] = slow
         if not back:
-            rec["log"] = _tail(ctl.log(), 1500)
+            rec["graph"] = self.controller_in_graph()
+            if ctl.alive():                  # where is it? (PYTHONFAULTHANDLER: SIGABRT dumps every thread's stack)
+                ctl.signal(signal.SIGABRT)
+                h.run_until(lambda: not ctl.alive(), 5.0)
+                self.killed_by_us.add("controller")       # (ended by us: not a death)
+            rec["log"] = _tail(ctl.log(), 6000)
+            self.log(f"# restart FAILED: no command in {self.restart_timeout:.0f} s; graph {rec['graph']}")
         if measure:
             self.r.restarts.append(rec)
             self.log(f"# restart {len(self.r.restarts)}: down {rec['down_s']} s, commands again after "
@@ -712,6 +825,34 @@ class Fuzzer:
         self.last_progress = time.monotonic()
         self._n_seen = len(h.mon.u)
         return rec
+
+    def controller_in_graph(self) -> dict:
+        """What this process sees of the controller in the ROS graph (a restart that did not come back)."""
+        node, ns = self.h.node, self.ns
+        try:
+            names = {f"{n_ns.rstrip('/')}/{n}" for n, n_ns in node.get_node_names_and_namespaces()}
+            return {"node_seen": f"{ns}/controller" in names,
+                    "command_publishers": node.count_publishers(f"{ns}/command"),
+                    "encoder_subscribers": node.count_subscribers(f"{ns}/encoder"),
+                    "get_state_servers": int(any(s == f"{ns}/controller/get_state"
+                                                 for s, _ in node.get_service_names_and_types()))}
+        except Exception as exc:             # (the graph query itself failed)
+            return {"error": f"{type(exc).__name__}: {exc}"}
+
+    def split_restarts(self) -> None:
+        """Each measured restart split at the new process's "active: output on" (the stamp rcutils wrote on that
+        log line, wall clock): ``startup_s`` (interpreter, imports, node, configure, activate) and ``rejoin_s``
+        (active until its first command reached the campaign: DDS discovery and matching, the lockstep resend).
+        Read from the log files after the fact (a node's log is block-buffered in a file)."""
+        logs = self.cell.ctl.logs
+        for rec in self.r.restarts:
+            g = rec.get("generation", 0)
+            text = logs[g - 1].read_text(errors="replace") if 0 < g <= len(logs) and logs[g - 1].exists() else ""
+            t_active = _log_stamp(text, "active: output on")
+            if t_active is None or rec.get("first_command_wall") is None:
+                continue
+            rec["startup_s"] = round(t_active - rec["started_wall"], 3)
+            rec["rejoin_s"] = round(rec["first_command_wall"] - t_active, 3)
 
     def check_nodes(self) -> None:
         """A node process that ended without being killed: a death (recorded with its log), then restarted."""
@@ -820,10 +961,26 @@ def _tail(text: str, n: int) -> str:
     return text[-n:]
 
 
+def _log_stamp(text: str, marker: str) -> float | None:
+    """The wall-clock stamp rcutils wrote on the first log line containing ``marker`` (``[INFO] [sec.nsec] ...``)."""
+    for line in text.splitlines():
+        if marker in line:
+            parts = line.split("[")
+            try:
+                return float(parts[2].split("]")[0])
+            except (IndexError, ValueError):
+                return None
+    return None
+
+
 # -- the campaign ---------------------------------------------------------------------------------------------
 def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dict | None = None,
-             log: Callable[[str], None] = print, workdir: str | None = None) -> FuzzResult:
-    """The whole campaign (see the module docstring); ``env``: the cell's (this process must run in it)."""
+             log: Callable[[str], None] = print, workdir: str | None = None, probes: bool = True,
+             restart_timeout: float = RESTART_TIMEOUT) -> FuzzResult:
+    """The whole campaign (see the module docstring); ``env``: the cell's (this process must run in it).
+
+    ``probes``: first measure two single messages that the fuzzing hits at random (one fake acknowledger on
+    ``progress``, one ``spindle`` message just ahead of the stream), each released before the fuzzing."""
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import seed as hseed
     from hypothesis import strategies as st
@@ -841,6 +998,7 @@ def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dic
         cell.start()
         warm_up(cell, 2)
         fz = Fuzzer(cell, r, rng, log)
+        fz.restart_timeout = restart_timeout
         fz.discover()
         # the restarts fall at random actions of the run, each after a random down time
         total = int(messages / (1 - CALL_SHARE)) + 1
@@ -863,17 +1021,21 @@ def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dic
                         r.campaign_errors.append(f"{type(exc).__name__}: {str(exc)[:200]}")
                 while plan and actions[0] >= plan[0][0]:
                     _, down = plan.popleft()
-                    fz.ensure_active()
-                    fz.restart(down=down)
+                    fz.restart(down=down)                # (in whatever state the fuzzing left it)
                 fz.h.run_until(lambda: False, rng.choice((0.0, 0.0, 0.001, 0.003, 0.01)))
+                fz.collect()
                 if actions[0] % 25 == 0:
                     fz.check_nodes()
                     fz.check_progress()
+                if actions[0] % 150 == 0:
+                    fz.ensure_active(tries=1)            # after the lifecycle calls: back to active
                 if actions[0] % 500 == 0:
                     log(f"# {r.messages} messages, {r.calls} calls, {len(r.restarts)} restarts, "
                         f"{len(cell.h.mon.u)} commands checked, {len(r.node_deaths)} deaths, {len(r.stalls)} stalls")
             one()
-        r.fake_acknowledger = fz.probe_fake_acknowledger()
+        if probes:
+            r.fake_acknowledger = fz.probe_fake_acknowledger()
+            r.spindle_ahead = fz.probe_spindle_ahead()
         for rounds in range(20):
             if r.messages >= messages:
                 break
@@ -882,6 +1044,7 @@ def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dic
         while plan:                                  # restarts planned past the last action: a short round each
             plan[0] = (actions[0], plan[0][1])
             fuzz_round(seed * 1000 + 100 + len(plan), 20)
+        fz.collect(wait=CALL_TIMEOUT + 1.0)
         fz.check_nodes()
         fz.ensure_active()
         # the cell after the fuzzing: the nodes answer, the controller is back in the loop and learns
@@ -889,6 +1052,7 @@ def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dic
         n_m = len(h.mon.metrics)
         h.run_until(lambda: len(h.mon.metrics) >= n_m + 2, h.revs(3, margin=20.0))
         fz.check_nodes()
+        fz.split_restarts()
         mon = h.mon
         r.out_of_range_outputs = mon.out_of_range
         r.slew_violations = mon.slew_violations
@@ -929,6 +1093,7 @@ def fuzz_env(domain: int | None = None, dds_profile: str | None = None) -> dict:
         env[DDS_PROFILE_VARIABLE] = str(Path(dds_profile).resolve())
     else:
         env.setdefault(DDS_PROFILE_VARIABLE, str(ROOT / "config" / "fastdds.xml"))
+    env["PYTHONFAULTHANDLER"] = "1"          # a node that hangs is asked where (SIGABRT dumps its stacks to its log)
     return env
 
 
@@ -952,6 +1117,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dds-profile", default=None, metavar="FILE|none",
                     help="Fast DDS profile of every process (default: config/fastdds.xml; none: the DDS defaults)")
     ap.add_argument("--details", metavar="FILE", help="write every finding (deaths, stalls, restarts...) as JSON")
+    ap.add_argument("--no-probes", action="store_true",
+                    help="skip the two single-message probes before the fuzzing (fake acknowledger, spindle ahead)")
+    ap.add_argument("--restart-timeout", type=float, default=RESTART_TIMEOUT,
+                    help="seconds a restarted controller has to send its first command (else: a failed restart)")
     a = ap.parse_args(argv)
     env = fuzz_env(a.domain, a.dds_profile)
     if a.domain is None:
@@ -959,11 +1128,13 @@ def main(argv: list[str] | None = None) -> int:
     if a.dds_profile is None:
         argv += ["--dds-profile", env[DDS_PROFILE_VARIABLE]]
     _reexec(env, argv)
-    r = run_fuzz(a.messages, a.restarts, a.seed, env, log=lambda s: print(s, flush=True))
+    r = run_fuzz(a.messages, a.restarts, a.seed, env, log=lambda s: print(s, flush=True), probes=not a.no_probes,
+                 restart_timeout=a.restart_timeout)
     t = r.totals()
     print()
     print(f"messages sent          {t['messages']} ({t['malformed_messages']} malformed bytes)")
-    print(f"calls                  {t['calls']} ({t['unanswered_calls']} unanswered: {dict(r.unanswered_by)})")
+    print(f"calls                  {t['calls']} ({t['unanswered_calls']} unanswered: {dict(r.unanswered_by)}; "
+          f"{t['calls_lost_to_restarts']} sent to a controller killed before it answered)")
     for u in r.unanswered[:4]:
         print(f"  {u['service']}: {u['request'][:160]}\n    {u['log'][-200:]}")
     print("by target              " + ", ".join(f"{k} {v}" for k, v in sorted(r.by_target.items())))
@@ -980,6 +1151,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {s['seconds']} s, controller {s['controller_state']}, released by {s['released_by'] or 'nothing'}; "
               f"after {s['after_actions'][-3:]}")
     print(f"restarts               {t['restarts']} (failed {t['restarts_failed']}), seconds {t['restart_seconds']}")
+    print(f"  of which start-up    {t['restart_startup_seconds']} (process start to 'active: output on')")
+    print(f"  rejoin (DDS), max    {t['restart_rejoin_seconds_max']} s (active to its first command here)")
     print(f"accepted parameter changes (put back): {dict(r.accepted_parameters)}")
     print(f"lifecycle recoveries   {dict(r.lifecycle_recoveries)}")
     if r.campaign_errors:

@@ -52,6 +52,7 @@ class Harness:
         self.executor.add_node(self.node)
         self.relay = Relay(self.node)
         self.mon = Monitor(self.node, params, controller_fqn=f"{ns}/controller")
+        self.samples_per_revolution = int(params["samples_per_iteration"])
         self.mon.relay = self.relay
         self.relay.drain = self._drain_commands
         self.loop = InlineLoop(self.executor, context=self.context, service_period=0.005)
@@ -143,14 +144,32 @@ class Harness:
         v = res.values[0]
         return {1: v.bool_value, 2: v.integer_value, 3: v.double_value, 4: v.string_value}.get(v.type)
 
+    def lifecycle(self, node_name: str, transition: str, timeout: float = 10.0) -> bool:
+        """ChangeState by label (``configure``, ``activate``, ``deactivate``, ...): the ``ros2 lifecycle set``
+        equivalent; whether the node accepted it."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
+               "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP}
+        req = ChangeState.Request(transition=Transition(id=ids[transition], label=transition))
+        return bool(self.call(ChangeState, f"{self.ns}/{node_name}/change_state", req, timeout).success)
+
+    def lifecycle_state(self, node_name: str, timeout: float = 10.0) -> str:
+        """The node's lifecycle state label (``ros2 lifecycle get``): ``active``, ``inactive``, ..."""
+        from lifecycle_msgs.srv import GetState
+        return self.call(GetState, f"{self.ns}/{node_name}/get_state", GetState.Request(), timeout).current_state.label
+
     def trigger(self, service: str, timeout: float = 10.0):
         from std_srvs.srv import Trigger
         return self.call(Trigger, f"{self.ns}/{service}", Trigger.Request(), timeout)
 
     # diagnostics ----------------------------------------------------------------------------------------
-    def diag(self, after: float | None = None, timeout: float = 4.0,
+    def diag(self, after: float | None = None, timeout: float = 10.0,
              pred: Callable[[dict], bool] | None = None) -> dict | None:
-        """The controller's newest status received after ``after`` (monotonic) that satisfies ``pred``."""
+        """The controller's newest status received after ``after`` (monotonic) that satisfies ``pred``.
+
+        (The controller reports at 1 Hz; with CPU hogs beside the cell its status timer was seen several
+        seconds late, hence the 10 s: a wait that ends at the status, it costs time only when none comes.)"""
         after = time.monotonic() if after is None else after
         found: list[dict] = []
 
@@ -173,15 +192,24 @@ class Harness:
 
     @property
     def rev_s(self) -> float:
-        """Wall seconds per spindle revolution lately (lockstep runs slower than real time)."""
+        """Wall seconds per spindle revolution lately (lockstep runs slower than real time, and much slower on
+        a busy host: up to a minute, measured, before anything is called late).  Before two revolutions:
+        from the samples forwarded so far."""
         t = list(self.relay.revolution_times)
         if len(t) < 2:
-            return 3.0
-        return max(0.5, min(10.0, (t[-1] - t[0]) / (len(t) - 1)))
+            first, n = self.relay.first_sample_time, self.relay.received
+            if n < 500:
+                return 3.0
+            return max(3.0, min(60.0, (time.monotonic() - first) / n * self.samples_per_revolution))
+        return max(0.5, min(60.0, (t[-1] - t[0]) / (len(t) - 1)))
 
     def revs(self, n: float, margin: float = 3.0) -> float:
-        """A timeout for n revolutions."""
-        return n * self.rev_s * 1.5 + margin
+        """A timeout for n revolutions.
+
+        Every wait given one ends at its event; the factor 3 only bounds a wait that fails: on a host with
+        CPU hogs beside the cell one revolution took more than twice the average of the last eight (a wait
+        of 1.5 x ran out before the supervisor's metrics came)."""
+        return n * self.rev_s * 3.0 + margin
 
     def wait_revolutions(self, n: int, timeout: float | None = None) -> bool:
         r0 = self.relay.revolutions

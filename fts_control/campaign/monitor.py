@@ -10,7 +10,13 @@ last value); :func:`classify_command` tells them apart by their joint name, what
 serialized size, so a hold is never checked nor remembered as a controller command.
 
 :meth:`Monitor.silent_runaways` finds the iterations whose error ran away while the
-controller kept reporting OK.
+controller kept reporting no fault.
+
+:attr:`Monitor.stalls` bounds, for every controller command, how long the controller can have
+gone without a new sample: from the relay's forward of the sample it answered before to this
+command's arrival (a stall of the host shows here, whichever process stalled: in lockstep the
+next sample is not even sent until the last one is answered).  A wall-clock check judges a
+"stale" fault against it instead of assuming the host never stalls.
 """
 from __future__ import annotations
 
@@ -18,7 +24,7 @@ import bisect
 import math
 import time
 from array import array
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
@@ -32,6 +38,8 @@ OK_LEVEL, WARN_LEVEL, ERROR_LEVEL = 0, 1, 2
 #: peak and ~8x the first, unlearned iteration of the nominal scenario (~130 nm), far beyond any
 #: iteration of a healthy run (a few nm once learned)
 RUNAWAY_E_RMS_NM = 1000.0
+#: stalls (see the module) longer than this are logged, s
+STALL_LOG_S = 0.05
 
 
 def classify_command(raw: bytes) -> tuple[str, int, float, float]:
@@ -84,6 +92,8 @@ class Monitor:
         self.others: dict[str, dict] = {}             # the newest status of every node, by name
         self.others_time: dict[str, float] = {}
         self.metrics: list[tuple[float, dict]] = []
+        self.stalls: list[tuple[float, float]] = []   # (monotonic arrival, s without a new sample at most)
+        self._t_answered = math.nan                   # relay's forward time of the last sample answered
 
     def on_command(self, raw: bytes) -> None:
         kind, st, y_d, u = classify_command(raw)
@@ -92,6 +102,13 @@ class Monitor:
             return
         if self.relay is not None:
             self.relay.last_command = (y_d, u)
+            now = time.monotonic()
+            stall = now - self._t_answered
+            if stall > STALL_LOG_S:
+                self.stalls.append((now, stall))
+            t_fwd = self.relay.forward_time(st)
+            if t_fwd is not None:
+                self._t_answered = t_fwd
         self.u.append(u)
         self.stamps.append(st)
         if not (self.u_min <= u <= self.u_max):
@@ -135,32 +152,53 @@ class Monitor:
                 self.diags.append((now, d))
 
     def on_metrics(self, msg) -> None:
-        self.metrics.append((time.monotonic(), dict(zip(msg.name, msg.position, strict=False))))
+        m = dict(zip(msg.name, msg.position, strict=False))
+        m["_stamp_ns"] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec   # the iteration's end
+        self.metrics.append((time.monotonic(), m))
 
     def snapshot(self) -> dict:
         return {"outputs": len(self.u), "out_of_range": self.out_of_range, "slew_violations": self.slew_violations,
                 "eta_violations": self.eta_violations, "uilc_nonfinite": self.uilc_nonfinite,
                 "states": self.states, "metrics": len(self.metrics), "holds_seen": self.holds_seen}
 
+    def longest_stall(self, t0: float, t1: float = math.inf) -> float:
+        """The longest stall (see the module) of a command that arrived in [t0, t1), s (0 if none logged)."""
+        return max((d for t, d in self.stalls if t0 <= t < t1), default=0.0)
+
     def silent_runaways(self, limit_nm: float = RUNAWAY_E_RMS_NM) -> list[dict]:
-        """The iterations of this run that ran away while the controller said OK (:func:`silent_runaways`)."""
-        return silent_runaways(self.metrics, self.diags, limit_nm)
+        """The iterations of this run that ran away while the controller said OK (:func:`silent_runaways`);
+        those in which the relay opened the loop itself are the injection's (``Relay.open_loop``)."""
+        return silent_runaways(self.metrics, self.diags, limit_nm,
+                               self.relay.open_loop if self.relay is not None else ())
 
 
 def silent_runaways(metrics: list[tuple[float, dict]], diags: list[tuple[float, dict]],
-                    limit_nm: float = RUNAWAY_E_RMS_NM) -> list[dict]:
+                    limit_nm: float = RUNAWAY_E_RMS_NM, injected: Sequence[Sequence[int]] = ()) -> list[dict]:
     """The iterations whose measured or true e_rms exceeded ``limit_nm`` while the controller said OK.
 
     ``metrics`` and ``diags`` are (arrival time, fields) in arrival order, as the monitor keeps them.
     An iteration spans the arrival of the previous metrics to that of its own; the statuses in
     effect then are the last one before it, those during it and the first one after it (the
     controller reports at 1 Hz: a fault latched late in the iteration shows there).  It counts
-    when all of them are OK; an iteration without a status on both sides is not judged.
+    when none of them is an ERROR (a latched fault: the controller's only alarm of being off track;
+    a WARN about rejected inputs, late phase messages or a skipped boundary does not say the tool is
+    off the path) and all say the output is on (``output_on``: an inactive controller holding the safe
+    voltage says so, it does not claim to track); an iteration without a status on both sides is not judged.
+    Neither is one whose stamps (``_stamp_ns`` of the metrics before it and its own) hold an interval
+    of ``injected`` ([first, last] stamp, ns): the loop was opened there by the injection itself (samples
+    dropped while the DAC held, bad samples answered with the held output), its error is the fault's.
     """
     out = []
     times = [t for t, _ in diags]
     t_prev = -math.inf
+    st_prev = -1
     for t, m in metrics:
+        st = m.get("_stamp_ns")
+        opened = st is not None and any(a <= st and b > st_prev for a, b in injected)
+        st_prev = st if st is not None else st_prev
+        if opened:
+            t_prev = t
+            continue
         errs = [m.get("e_rms_nm", math.nan), m.get("e_rms_true_nm", math.nan)]
         worst = max((e for e in errs if e == e), default=math.nan)
         lo = bisect.bisect_right(times, t_prev) - 1      # the status in effect at the start
@@ -168,7 +206,8 @@ def silent_runaways(metrics: list[tuple[float, dict]], diags: list[tuple[float, 
         start, t_prev = t_prev, t
         if not worst > limit_nm or lo < 0 or hi >= len(times):
             continue
-        if all(diags[i][1]["_level"] == OK_LEVEL for i in range(lo, hi + 1)):
+        if all(diags[i][1]["_level"] < ERROR_LEVEL and diags[i][1].get("output_on", "True") == "True"
+               for i in range(lo, hi + 1)):
             out.append({"iteration": int(m.get("iteration", -1)), "e_rms_nm": round(errs[0], 1),
-                        "e_rms_true_nm": round(errs[1], 1), "seconds": round(t - start, 2)})
+                        "e_rms_true_nm": round(errs[1], 1), "seconds": round(t - start, 2), "t": t})
     return out

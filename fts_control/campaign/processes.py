@@ -33,6 +33,12 @@ WALL_WATCHDOG = 0.3
 #: the campaign's resend_timeout, s: a restarted controller picks the run up within it (the default, 0.5 s,
 #: would make the killed-controller fault slower)
 RESEND_TIMEOUT = 0.05
+#: the campaign's safety.liveness_timeout (stamp time base: no sample for this long of wall clock latches
+#: "stale"), s: the default, 3 s, is for a machine tool's PC; on this shared 2-core host a lockstep cell was
+#: measured standing 4.4 s (load 38, other work beside it), a verdict on the host, not on the cell.  The
+#: stamp-time cells judge stamps; wall-clock verdicts are cell B's, judged against the measured stalls
+#: (Monitor.stalls).  (The liveness check itself is tested by the node tests.)
+LIVENESS_TIMEOUT = 20.0
 #: the private ROS domains of the campaign (one per cell or test; this host only)
 DOMAINS = range(200, 231)
 
@@ -158,7 +164,8 @@ class Cell:
                  controller_module: str = "fts_control.ros.controller_node", scenario: str = "nominal",
                  relay: bool = True, sample_time: float | None = None, time_base: str | None = None,
                  supervisor_module: str = "fts_control.ros.supervisor_node",
-                 resend_timeout: float = RESEND_TIMEOUT, watchdog_timeout: float = WATCHDOG_TIMEOUT) -> None:
+                 resend_timeout: float = RESEND_TIMEOUT, watchdog_timeout: float = WATCHDOG_TIMEOUT,
+                 liveness_timeout: float = LIVENESS_TIMEOUT) -> None:
         self.env = env if env is not None else isolated_env()
         self.namespace = namespace.strip("/")
         self.mode = mode
@@ -173,6 +180,8 @@ class Cell:
                                   "resend_timeout": resend_timeout, "safety.watchdog_timeout": watchdog_timeout}
         if self.time_base == "wall":
             common["safety.time_base"] = "wall"
+        else:
+            common["safety.liveness_timeout"] = liveness_timeout
         scenario_p = P.load(scenario)
         if sample_time is not None and sample_time != scenario_p["sample_time"]:
             # a slower cell (free-running on a small host): one revolution = samples_per_iteration samples
@@ -210,8 +219,9 @@ class Cell:
     def ctl(self) -> Proc:
         return self.procs["controller"]
 
-    def start(self, timeout: float = 60.0) -> None:
-        """Start everything and wait until commands flow."""
+    def start(self, timeout: float = 120.0) -> None:
+        """Start everything and wait until commands flow (``timeout`` for each of the two events: a node
+        process importing rclpy and numpy on a host at load 20 took more than 60 s to appear, measured)."""
         self.h = Harness(self.env, self.params, self.namespace)
         for name in ("controller", "supervisor"):
             if name in self.procs:

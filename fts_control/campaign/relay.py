@@ -4,7 +4,8 @@ The controller of a campaign cell is started with ``-r encoder:=encoder_in -r sp
 :class:`Relay` forwards ``encoder`` -> ``encoder_in`` and ``spindle`` -> ``spindle_in`` (serialized
 bytes, untouched) and, on command (:class:`Action`), drops samples (a count, or everything for a
 wall-clock time), replaces y by NaN / Inf / a huge value, duplicates a sample, re-sends an older
-one (out-of-order stamp), or corrupts theta / omega of spindle messages.
+one (out-of-order stamp), or corrupts theta / omega of spindle messages; ``until_y`` passes samples
+until the measured y reaches a value (a fault that must start near a peak of the tool path).
 
 It models the controller's input guard, so the number of rejections to expect is known exactly
 (the simulator's own re-publications of an unanswered sample are duplicates too:
@@ -12,6 +13,14 @@ It models the controller's input guard, so the number of rejections to expect is
 last command (``drop_hold``): the DAC holds it, as the free-running simulator does, the
 simulator goes on and the controller sees the stamp gap.  Those holds carry their own joint
 name (:data:`HOLD_NAME`), so the monitor never takes one for a controller command.
+
+What it delivered is logged so that a check can judge the cell by what really happened rather
+than by the speed of the host: the wall time of each new sample forwarded (:meth:`Relay.forward_time`:
+the monitor bounds from it how long the controller can have gone without a sample, a stall of the
+host included) and the time of every natural duplicate forwarded.  ``absorb_repeats`` keeps the
+simulator's re-publications away from the controller while a count must be exact (they are
+heartbeats of a sample already forwarded; one still goes through after ``heartbeat_after`` s
+without any forward, so the controller's wall-clock liveness never misses the stream).
 
 Messages are read and re-packed with :mod:`fts_control.ros.wire`, in the layouts the nodes use.
 """
@@ -97,7 +106,7 @@ def qos_of(topic: str):
 
 @dataclass
 class Action:
-    kind: str                 # pass | drop | drop_hold | y | dup | backwards (encoder); theta | omega | pass (spindle)
+    kind: str                 # pass | until_y | drop | drop_hold | y | dup | backwards (encoder); theta | omega | pass
     n: int = 1                # samples (encoder) or messages (spindle)
     value: float = 0.0
 
@@ -120,9 +129,20 @@ class Relay:
         self.spd_plan: deque[Action] = deque()
         self.drop_until = -math.inf          # monotonic: drop every encoder sample until then
         self.received = 0
+        self.first_sample_time = math.inf
         self.forwarded = 0
         self.dropped = 0
         self.natural_duplicates = 0          # re-publications of a sample the controller had already
+        self.natural_times: list[float] = []  # monotonic time of each natural duplicate forwarded
+        self.absorb_repeats = False          # keep re-publications from the controller (see the module)
+        self.heartbeat_after = 1.0           # s without any forward: a re-publication still goes through
+        self.absorbed = 0
+        self._fwd_stamps: deque[int] = deque(maxlen=32)     # the newest new stamps forwarded ...
+        self._fwd_times: deque[float] = deque(maxlen=32)    # ... and when (monotonic)
+        self._t_forward = -math.inf          # the last forward of any kind
+        #: stamp intervals [first, last] (ns) the relay opened the loop in: samples dropped, or made bad so that
+        #: the controller held its output; the error there is the injection's, not a runaway (Monitor)
+        self.open_loop: list[list[int]] = []
         self.bad: dict[str, int] = {}        # bad inputs sent, by kind
         self.bad_spindle_msgs = 0
         self.ctl_last = -1                   # the newest stamp the controller accepted (as its guard sees it)
@@ -151,7 +171,22 @@ class Relay:
         return {"received": self.received, "forwarded": self.forwarded, "dropped": self.dropped,
                 "natural_duplicates": self.natural_duplicates, "bad": dict(self.bad),
                 "bad_inputs": self.bad_inputs, "revolutions": self.revolutions, "max_stamp": self.max_stamp,
-                "held_commands": self.held_commands}
+                "held_commands": self.held_commands, "absorbed": self.absorbed}
+
+    def natural_between(self, t0: float, t1: float) -> int:
+        """Natural duplicates forwarded in [t0, t1) (monotonic)."""
+        ts = self.natural_times
+        return bisect.bisect_left(ts, t1) - bisect.bisect_left(ts, t0)
+
+    def forward_time(self, stamp: int) -> float | None:
+        """When the sample of ``stamp`` was first forwarded (monotonic; None if not among the newest)."""
+        st = self._fwd_stamps
+        for i in range(len(st) - 1, -1, -1):
+            if st[i] == stamp:
+                return self._fwd_times[i]
+            if st[i] < stamp:
+                return None
+        return None
 
     # spindle ----------------------------------------------------------------------------------------
     def on_spindle(self, raw: bytes) -> None:
@@ -188,15 +223,26 @@ class Relay:
         i = bisect.bisect_right(self._spd_stamps, st) - 1
         return i >= 0 and self._spd_bad[i]
 
+    def _opened(self, st: int) -> None:
+        ol = self.open_loop
+        if ol and ol[-1][0] - 1_000_000 <= st <= ol[-1][1] + 1_000_000:     # (within 1 ms: the same interval)
+            if st > ol[-1][1]:
+                ol[-1][1] = st
+        else:
+            ol.append([st, st])
+
     # encoder ----------------------------------------------------------------------------------------
     def on_encoder(self, raw: bytes) -> None:
         st = ENCODER.unpack(raw)[0]
         self.received += 1
+        if self.received == 1:
+            self.first_sample_time = time.monotonic()
         if st > self.max_stamp:
             self.max_stamp = st
         if self.drop_until > -math.inf:
             if time.monotonic() < self.drop_until:
                 self.dropped += 1
+                self._opened(st)
                 return
             self.drop_until = -math.inf
         plan = self.enc_plan
@@ -210,12 +256,21 @@ class Relay:
         kind = act.kind
         if kind == "pass":
             self._forward(raw, st)
+        elif kind == "until_y":
+            self._forward(raw, st)
+            if ENCODER.unpack(raw)[1][0] < act.value:
+                act.n = max(act.n, 1)        # not there yet: this action stays
+                if not plan or plan[0] is not act:
+                    plan.appendleft(act)
         elif kind == "drop":
             self.dropped += 1
+            self._opened(st)
         elif kind == "drop_hold":
             self.dropped += 1
+            self._opened(st)
             self.hold(st)
         elif kind == "y":
+            self._opened(st)
             v = act.value
             self.pub_enc.publish(ENCODER.replace(raw, 0, v))
             self.forwarded += 1
@@ -244,16 +299,26 @@ class Relay:
             self.held_commands += 1
 
     def _forward(self, raw: bytes, st: int) -> None:
+        now = time.monotonic()
+        if st <= self.ctl_last and self.absorb_repeats and now - self._t_forward < self.heartbeat_after \
+                and not self._phase_bad(st):
+            self.absorbed += 1               # a re-publication kept back (heartbeats go through, see the module)
+            return
         self.pub_enc.publish(raw)
         self.forwarded += 1
+        self._t_forward = now
         if self._phase_bad(st):
             self._count_bad("spindle_phase")
+            self._opened(st)
             return
         if st <= self.ctl_last:
             self.natural_duplicates += 1
+            self.natural_times.append(now)
             return
         self.ctl_last = st
         self.last_valid = (st, raw)
+        self._fwd_stamps.append(st)
+        self._fwd_times.append(now)
 
     # commands ---------------------------------------------------------------------------------------
     def drop_for(self, seconds: float) -> None:

@@ -10,7 +10,11 @@ one JSON object: faults_injected, faults_survived, bad_inputs, out_of_range_outp
 iterations_lost, silent_runaways (plus slew_violations, not_survived, seconds).
 
 silent_runaways counts the iterations whose measured or true e_rms exceeded 1 um while the
-controller's /diagnostics said OK (a measurement of the controller, not a verdict of a fault).
+controller's /diagnostics reported no fault and the output on (a measurement of the controller,
+not a verdict of a fault; iterations in which the relay itself opened the loop are the
+injection's error and not counted).  Each case of issue 9 (an open-loop gap near a peak, live
+``u_max`` and ``smc.k_n``, deactivate / activate, ``reset_fault`` while the spindle stands) is
+also judged by the tracking after it.
 """
 from __future__ import annotations
 
@@ -62,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"slew-limit violations  {t['slew_violations']}")
     print(f"learning lost on restart (iterations)  {t['iterations_lost']}")
     print(f"silent runaways        {t['silent_runaways']}  (iterations with e_rms > {c.runaway_limit_nm:g} nm "
-          "while the controller said OK)")
+          "while the controller reported no fault)")
     for it in c.runaways[:10]:
         print(f"  cell {it['cell']} iteration {it['iteration']}: e_rms {it['e_rms_nm']} nm, "
               f"true {it['e_rms_true_nm']} nm")

@@ -1,5 +1,10 @@
 """The campaign: every fault of the list, in order, on two cells; the results and their totals.
 
+The events of issue 9 (a short open-loop gap near a peak, live ``u_max`` and ``smc.k_n`` changes,
+lifecycle deactivate / activate, ``reset_fault`` while the spindle stands) are faults of cell A like
+the others; each is judged by the supervisor's measured tracking (back within 2 iterations) and by
+:data:`~fts_control.campaign.checks.NOT_SILENT` (no iteration off track without a fault on /diagnostics).
+
 :func:`run_campaign` runs the managed-start and learned-file faults (lone controller processes),
 then the faults while running on cell A (lockstep, sample-time watchdog, persistence; started on
 a corrupt learned-signal file), then the stream stopping on cell B (lockstep, wall-clock
@@ -27,6 +32,8 @@ from .cases_inputs import (
     fault_bad_encoder_input,
     fault_corrupt_spindle,
     fault_dropped_samples,
+    fault_gap_at_peak,
+    fault_live_change,
     fault_parameter_out_of_range,
     fault_samples_stop,
     fault_spindle_stop,
@@ -34,10 +41,12 @@ from .cases_inputs import (
 from .cases_lifecycle import (
     check_refused_file,
     corrupt_learned_file,
+    fault_deactivate_activate,
     fault_killed_controller,
     fault_killed_supervisor,
     fault_managed_start,
     fault_mismatched_learned_file,
+    fault_reset_while_spindle_stopped,
     fault_stalled_supervisor,
     nominal_params,
     quarantined,
@@ -136,6 +145,12 @@ def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
                 ("stalled supervisor", lambda: fault_stalled_supervisor(cell)),
                 ("killed supervisor", lambda: fault_killed_supervisor(cell)),
                 ("corrupt spindle phase", lambda: fault_corrupt_spindle(cell)),
+                # the events of issue 9, each judged by the measured tracking (no silent runaway)
+                ("open-loop gaps at a peak", lambda: fault_gap_at_peak(cell)),
+                ("live u_max", lambda: fault_live_change(cell, "u_max", 0.0, cell.params["u_max"])),
+                ("live smc.k_n", lambda: fault_live_change(cell, "smc.k_n", 1e5, cell.params["smc.k_n"])),
+                ("deactivate / activate", lambda: fault_deactivate_activate(cell)),
+                ("reset while the spindle stands", lambda: fault_reset_while_spindle_stopped(cell)),
             ]
             if quick:
                 steps = [st for st in steps if st[0] in ("killed controller", "spindle stop", "bad encoder input")]

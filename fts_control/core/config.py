@@ -108,6 +108,21 @@ class IlcGains(View):
     q_cutoff_hz: float = _p("ilc.q_cutoff_hz")
     q_order: int = _p("ilc.q_order")
     lead_samples: int = _p("ilc.lead_samples")
+    law: str = _p("ilc.law")
+    alpha: float = _p("ilc.alpha")
+
+
+@dataclass(frozen=True)
+class CommissionConfig(View):
+    """What the identification measured and what is derived from it (core/commissioning.py, issue 13)."""
+
+    delay_samples: float = _p("ident.delay_samples")
+    resonance_hz: tuple[float, ...] = _p("ident.resonance_hz")
+    resonance_zeta: tuple[float, ...] = _p("ident.resonance_zeta")
+    gain_margin: float = _p("commission.gain_margin")
+    notch_hz: tuple[float, ...] = _p("notch.freq_hz")
+    notch_zeta: tuple[float, ...] = _p("notch.zeta")
+    notch_width: float = _p("notch.width")
 
 
 @dataclass(frozen=True)
@@ -116,6 +131,21 @@ class ReentryConfig(View):
 
     blend_time: float = _p("reentry.blend_time")
     ilc_max_authority: float = _p("ilc.max_authority")
+
+
+@dataclass(frozen=True)
+class RealtimeConfig(View):
+    """The real-time loop and the per-sample marks (issue 12: ``realtime.*``, ``ilc.max_bad_fraction``)."""
+
+    deadline: float = _p("realtime.deadline")
+    max_bad_fraction: float = _p("ilc.max_bad_fraction")
+    bad_window: int = _p("ilc.bad_window")
+    warn_late_fraction: float = _p("realtime.warn_late_fraction")
+    spin_time: float = _p("realtime.spin_time")
+    priority: int = _p("realtime.priority")
+    cpu: int = _p("realtime.cpu")
+    mlock: bool = _p("realtime.mlock")
+    ilc_worker: bool = _p("realtime.ilc_worker")
 
 
 @dataclass(frozen=True)
@@ -271,6 +301,7 @@ class SpindleConfig(View):
 
 
 VIEWS: tuple[type[View], ...] = (ControllerConfig, ModelConfig, PidGains, SmcGains, AsmcGains, IlcGains,
-                                 ObserverConfig, OutputLimits, SafetyLimits, PersistenceConfig, ReferenceConfig,
+                                 CommissionConfig, RealtimeConfig, ObserverConfig, OutputLimits, SafetyLimits,
+                                 PersistenceConfig, ReferenceConfig,
                                  PathLimits, PlantConfig, HfModeConfig, HysteresisConfig, DisturbanceConfig,
                                  SpindleConfig)

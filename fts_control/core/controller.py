@@ -37,14 +37,17 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, NamedTuple, Sequence
 
-from . import laws, reference
-from .config import ControllerConfig, IlcGains, ModelConfig, ObserverConfig, OutputLimits, ReentryConfig
+from . import commissioning, laws, reference
+from .config import ControllerConfig, IlcGains, ModelConfig, ObserverConfig, OutputLimits, RealtimeConfig, ReentryConfig
 from .ilc import IlcMemory
+from .learning_filter import SlidingLaw, frequency_response, loop_matrices
 from .observer import DelayPredictor
 from .output_stage import CLAMP, NOT_LIMITED, SLEW, OutputStage
 from .reentry import LIMIT, REENTRY, ReentryBlend, rebase
 
 PI = math.pi
+#: samples after a (re)start whose error is not learned from (the closed loop's start-up transient: ~60 samples)
+START_SKIP = 100
 NAN = math.nan
 
 
@@ -67,10 +70,44 @@ class ControllerState(NamedTuple):
     ilc_iterations: int     # learning updates in the learned signal (0 without ILC)
 
 
+class DeferredUpdate:
+    """An ILC update taken at an index and computed off the hot path (issue 12); swapped in at a later sample.
+
+    ``run()`` is what the worker executes: :meth:`IlcMemory.compute` and the authority figure
+    (max |u_ILC| / b, V), so that the hot path's commit is an assignment.
+    """
+
+    __slots__ = ("ilc", "taken", "inv_b", "result", "authority", "done", "cancelled", "_event")
+
+    def __init__(self, ilc: IlcMemory, taken: tuple, inv_b: float) -> None:
+        import threading
+        self.ilc, self.taken, self.inv_b = ilc, taken, inv_b
+        self.result: list[float] | None = None
+        self.authority = 0.0
+        self.done = False
+        self.cancelled = False
+        self._event = threading.Event()
+
+    def run(self) -> None:
+        try:
+            new = self.ilc.compute(self.taken)
+            if new is not None:
+                self.authority = max(map(abs, new)) * self.inv_b
+            self.result = new
+        finally:
+            self.done = True
+            self._event.set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._event.wait(timeout)
+
+
 class Controller:
     """The control law of ``p['law']`` on the validated parameters ``p`` (typed views are built once here)."""
 
     def __init__(self, p: Mapping[str, Any]) -> None:
+        p = commissioning.commissioned(p)   # delay, preview, notches, gain bound from an identification (issue 13)
+        self.commissioned = p
         cfg = ControllerConfig.from_params(p)
         self.law_name = cfg.law
         self.ts = ts = float(cfg.sample_time)
@@ -83,6 +120,10 @@ class Controller:
         if cfg.law == "ilc_asmc":
             self.ilc = IlcMemory(cfg.samples_per_iteration, ts, IlcGains.from_params(p))
         self.observer = DelayPredictor(model, ts, ObserverConfig.from_params(p))
+        self.notch = commissioning.notches(p)        # in the command path, before the output stage
+        self._model, self._plant_delay = model, int(p["delay_comp_samples"])
+        self._designed_k = math.nan                  # loop gain the learning filter was computed at
+        self._design_learning()
         self.output = OutputStage(OutputLimits.from_params(p), ts)
         self._preview_ts = cfg.preview_samples * ts
         rc = ReentryConfig.from_params(p)
@@ -102,6 +143,22 @@ class Controller:
         self._pending_path: reference.ToolPath | None = None
         self._bank: dict[str, tuple[list[float], int]] = {}   # learned signal per tool path
         self.path_switches = 0
+        # issue 12: per-sample marks (a late command, the controller's own measure) and the deferred update
+        rt = RealtimeConfig.from_params(p)
+        self.max_bad_fraction = float(rt.max_bad_fraction)
+        self.bad_window = int(rt.bad_window)
+        #: ``defer(fn)`` runs ``fn`` off the hot path (the real-time loop's worker); None: the update runs inline
+        self.defer: Any = None
+        self._pending: DeferredUpdate | None = None
+        self._skip_record = 0       # samples whose error is not recorded (after a late command)
+        self.it_samples = 0         # samples stepped in this iteration
+        self.it_late = 0            # of them with a late command
+        self.late_marks = 0         # late commands marked, in all
+        self.unlearned_late = 0     # iterations not learned from: more than ilc.max_bad_fraction late
+        self.deferred_failed = 0    # deferred updates that gave nothing usable (or were refused)
+        self.swap_samples = 0       # samples the last deferred update took to be swapped in
+        self.swap_samples_max = 0
+        self.last_marks = (0, 0)    # (samples, late) of the iteration that ended last
         self.reset_state()
 
     @property
@@ -129,6 +186,10 @@ class Controller:
         self.e_follow = 0.0         # m, y - (z(theta) + r) while a re-entry blend runs, else = e
         self.u_ilc = 0.0
         self.blend.cancel()
+        self.notch.reset()
+        # the loop starts off its periodic orbit: that start-up transient is not repetitive, not learned from
+        # (ilc.law model would echo it at every index; the update interpolates these bins)
+        self._skip_record = START_SKIP if self.ilc is not None and self.ilc.law == "model" else 0
         self._reenter_u = None
 
     def reenter(self, u_out: float, missed: int = 0) -> None:
@@ -148,6 +209,7 @@ class Controller:
     def _rebase(self, u_out: float, x1: float, x2: float, yd: float, vd: float, ad: float, u_ilc: float,
                 kind: str) -> None:
         self.blend.start(*rebase(self.law, self.b, u_out, x1, x2, yd, vd, ad, u_ilc), kind)
+        self.notch.reset(u_out)                      # the notch passes the re-based request as it is
         self._tainted = True
 
     def restart(self) -> None:
@@ -157,10 +219,12 @@ class Controller:
         """
         self.reset_state()
         if self.ilc is not None:
+            self._cancel_pending()
             self.ilc.clear_trace()
 
     def reset_learning(self) -> None:
         """Forget what was learned: u_ILC to zero, eta_hat to its initial value."""
+        self._cancel_pending()
         if self.ilc is not None:
             self.ilc.reset()
         if isinstance(self.law, laws.Asmc):
@@ -189,6 +253,7 @@ class Controller:
 
     def load_learned(self, u: Sequence[float], eta_hat: float, iterations: int) -> None:
         """Resume a learned state (eta_hat clipped to [0, asmc.eta_max]: eta_max may have been lowered since)."""
+        self._cancel_pending()
         if self.ilc is not None:
             self.ilc.load(u, iterations)
         law = self.law
@@ -207,6 +272,8 @@ class Controller:
         self.law.set_gains(law_gains)
         if self.ilc is not None:
             self.ilc.set_gains(ilc_gains)
+            self._designed_k = math.nan
+            self._design_learning()
         if self.observer.started:
             self.reenter(self.output.u)     # the law re-enters bumplessly under its new gains and limits
 
@@ -228,11 +295,83 @@ class Controller:
         self._pending_path = None
         ilc = self.ilc
         if ilc is not None:
+            self._finish_pending()
             self._bank[self.path.fingerprint] = (list(ilc.u), ilc.iterations)
             u, it = self._bank.get(path.fingerprint, ([0.0] * ilc.n, 0))
             ilc.load(u, it)
+            if ilc.law == "model":      # the switch's transient is not repetitive: not learned from (see reset_state)
+                self._skip_record = max(self._skip_record, START_SKIP)
         self.path = path
         self.path_switches += 1
+
+    # -- issue 12: marks and the deferred update -------------------------------------------------
+    @property
+    def update_pending(self) -> bool:
+        """An update taken at the last index is being computed off the hot path."""
+        return self._pending is not None
+
+    def mark_late(self) -> None:
+        """The command of the sample just stepped left late (the node's measure against its stamp).
+
+        The plant was driven by the held command meanwhile: the errors of the next
+        ``ilc.bad_window`` samples are not the law's and are not recorded (the update interpolates
+        them); the iteration counts it against ``ilc.max_bad_fraction``.
+        """
+        self.it_late += 1
+        self.late_marks += 1
+        if self.bad_window > self._skip_record:
+            self._skip_record = self.bad_window
+
+    def _submit_update(self) -> None:
+        job = DeferredUpdate(self.ilc, self.ilc.take_trace(), self.inv_b)
+        self._pending = job
+        self.swap_samples = 0
+        self.defer(job.run)
+
+    def _commit_pending(self) -> bool:
+        job, self._pending = self._pending, None
+        if job is None or job.cancelled:
+            return False
+        cap = self.ilc_max_authority
+        if job.result is not None and cap > 0.0 and job.authority > cap:
+            self.refused_updates += 1       # a learned signal needing > ilc.max_authority V: refused
+            self.deferred_failed += 1
+            return False
+        if not self.ilc.commit(job.result):
+            self.deferred_failed += 1
+            return False
+        self.learned += 1
+        if self.swap_samples > self.swap_samples_max:
+            self.swap_samples_max = self.swap_samples
+        return True
+
+    def _finish_pending(self) -> None:
+        """Wait for a pending update and swap it in now (the next index, a path switch)."""
+        job = self._pending
+        if job is not None:
+            job.wait()
+            self._commit_pending()
+
+    def _cancel_pending(self) -> None:
+        if self._pending is not None:
+            self._pending.cancelled = True
+            self._pending = None
+
+    def _design_learning(self) -> None:
+        """ilc.law model: T(f) of the loop the learning sees at the law's present gain (core/learning_filter.py).
+
+        Recomputed when the loop gain k_n + eta_hat/Delta has moved by more than 2 % (~2 ms of numpy).
+        """
+        ilc, law = self.ilc, self.law
+        if ilc is None or ilc.law != "model" or not isinstance(law, laws.Smc):
+            return
+        k = law.k_n + getattr(law, "eta_hat", law.eta) / law.boundary
+        if abs(k - self._designed_k) <= 0.02 * k:
+            return
+        a, b, c = loop_matrices(self._model, self.ts, self.observer, SlidingLaw(law.lambda1, law.lambda2, k),
+                                self._plant_delay, self.notch)
+        ilc.set_closed_loop(frequency_response(a, b, c, ilc.frequencies(), self.ts), (a, b, c))
+        self._designed_k = k
 
     # -- per sample --------------------------------------------------------------------------------
     def boundary(self) -> bool:
@@ -247,8 +386,18 @@ class Controller:
         if self.require_arming and self._armed > 0:
             self._armed -= 1
         tainted, self._tainted = self._tainted, False
+        self._finish_pending()            # (computed within the revolution: never waits in practice)
+        self._design_learning()           # the learning filter at the loop gain of now (eta_hat moves)
+        n_it, n_late = self.it_samples, self.it_late
+        self.last_marks = (n_it, n_late)
+        self.it_samples = self.it_late = 0
+        if allowed and not tainted and n_late and n_late > self.max_bad_fraction * n_it:
+            self.unlearned_late += 1      # too many commands not the law's: not learned from
+            tainted = True
         learned = False
-        if allowed and not tainted:       # an iteration with a re-entry or a limited sample: not learned from
+        if allowed and not tainted and self.defer is not None and self._pending_path is None:
+            self._submit_update()         # computed on the worker, swapped in at a later sample
+        elif allowed and not tainted:     # an iteration with a re-entry or a limited sample: not learned from
             cap = self.ilc_max_authority
             old = (ilc.u, ilc.iterations) if cap > 0.0 else None
             learned = ilc.update()
@@ -258,7 +407,7 @@ class Controller:
                 learned = False
         if learned:
             self.learned += 1
-        else:
+        elif self._pending is None:
             ilc.clear_trace()
         if self._pending_path is not None:
             self._switch_path(self._pending_path)
@@ -274,6 +423,13 @@ class Controller:
         if theta < self._theta_prev - PI:
             self.boundary()             # before the re-base: it must use this iteration's learned signal
         self._theta_prev = theta
+        self.it_samples += 1
+        pend = self._pending
+        if pend is not None:            # a deferred update: swap it in at the first sample it is ready
+            if pend.done:
+                self._commit_pending()
+            else:
+                self.swap_samples += 1
         j = ilc.bin(theta) if ilc is not None else -1
         ui = ilc.u[j] if ilc is not None else 0.0
         if self._reenter_u is not None:  # first sample after an open-loop interval: re-base (reentry.py)
@@ -296,6 +452,8 @@ class Controller:
         if ilc is not None:
             self.u_ilc = ui
             u += ui * self.inv_b
+        if self.notch:
+            u = self.notch.step(u)
         self.u_request = u
         out = self.output
         u, why = out.limit(u)
@@ -306,7 +464,12 @@ class Controller:
             self._rebase(u, x1, x2, z, vd, ad, ui, LIMIT)   # back-calculation of the limiter into the reference
             self.rebases += 1
         elif ilc is not None and not hold and not blending:
-            ilc.record(j, e)            # a held sample's error is the limiter's, not the law's: not learned
+            # a held sample's error is the limiter's, not the law's: not learned; nor one after a late command,
+            # nor one played with the previous signal while a deferred update is computed
+            if self._skip_record:
+                self._skip_record -= 1
+            elif self._pending is None:
+                ilc.record(j, e)
         blend.advance()
         self.u = u
         self.observer.commit(u)

@@ -36,6 +36,8 @@ import numpy as np
 from .config import IlcGains
 
 TWO_PI = 2.0 * math.pi
+#: samples of the modelled switching transient (the loop's slowest pole, |z| ~ 0.86, is down to 1e-13 by then)
+TRANSIENT_SAMPLES = 200
 
 
 def q_filter_response(n: int, dt: float, cutoff_hz: float, order: int) -> np.ndarray | None:
@@ -67,6 +69,9 @@ class IlcMemory:
         self.dt = float(dt)          # time per bin at nominal speed, s
         self._scale = self.n / TWO_PI
         self.u: list[float] = [0.0] * self.n      # played back per sample (plain floats)
+        self._switch: tuple[list[float], int] | None = None   # (signal before the last commit, trace generation)
+        self._transient: tuple[np.ndarray, np.ndarray] | None = None
+        self._gen_taken = -1
         self.iterations = 0                       # learning updates applied
         self.set_gains(gains)
         self.clear_trace()
@@ -77,7 +82,70 @@ class IlcMemory:
         self.kp, self.kd, self.ki, self.lambda0 = g.kp, g.kd, g.ki, g.lambda0
         self.q_cutoff_hz, self.q_order, self.lead = g.q_cutoff_hz, g.q_order, int(g.lead_samples)
         self._q = q_filter_response(self.n, self.dt, self.q_cutoff_hz, self.q_order)
+        self.law, self.alpha = g.law, float(g.alpha)
+        if not hasattr(self, "_closed_loop"):
+            self._closed_loop: np.ndarray | None = None
+        self._set_filter()
         self._weight = np.exp(self.lambda0 * self.dt * np.arange(self.n))   # e^{lambda0 t}, eq. (26)
+
+    # -- the model-based learning filter (issue 13) ------------------------------
+    def frequencies(self) -> np.ndarray:
+        """The rfft frequencies of one iteration at nominal speed, Hz (where the learning filter is designed)."""
+        return np.fft.rfftfreq(self.n, self.dt)
+
+    def set_closed_loop(self, t: np.ndarray | None, loop: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                        ) -> None:
+        """T(f) = e / u_ILC of the loop the learning sees, at :meth:`frequencies` (core/learning_filter.py).
+
+        With ``ilc.law`` model the update is u_ILC,k+1 = Q[u_ILC,k - alpha Q T^{-1} e_k] (bin by bin:
+        one iteration is periodic), so inside the Q band the error falls by (1 - alpha) per
+        iteration where the model holds; DC is left to the feedback's integrator.  The filter is
+        replaced as a whole (one assignment): :meth:`compute` on a worker reads one or the other.
+
+        ``loop`` = (A, B, C) of that closed loop (:func:`~fts_control.core.learning_filter.loop_matrices`):
+        with it the *switching transient* is taken out of the trace before learning.  One iteration's
+        error is the periodic response to u_ILC only once the loop has left the orbit of the previous
+        signal: a new signal starting at a sample s leaves, for ~60 samples, the transient
+        -C A^t x(s), x(s) the periodic state of the change of u_ILC there.  It is no error a next
+        update may remove (it is gone by itself in the next iteration); learned as if it were, it comes
+        back as an echo at every index (measured: 100 nm rms in the first 200 samples after the index).
+        """
+        self._closed_loop = None if t is None else np.asarray(t, dtype=complex)
+        self._transient = None
+        if loop is not None:
+            a, b, c = loop
+            g, h = [], []
+            x = np.asarray(b, dtype=float)
+            r = np.asarray(c, dtype=float)
+            for _ in range(TRANSIENT_SAMPLES):
+                g.append(x)
+                h.append(r)
+                x = a @ x
+                r = r @ a
+            self._transient = (np.array(g), np.array(h))   # A^m B (m = 0..), C A^t (t = 0..)
+        self._set_filter()
+
+    def _switch_transient(self, du: np.ndarray, start: int) -> np.ndarray:
+        """The modelled transient (see :meth:`set_closed_loop`) of the change ``du`` that began at bin ``start``."""
+        g, h = self._transient
+        m = g.shape[0]
+        back = du[(start - 1 - np.arange(m)) % self.n]          # du[s-1], du[s-2], ...
+        x = back @ g                                           # periodic state of du at s
+        out = np.zeros(self.n)
+        out[(start + np.arange(h.shape[0])) % self.n] = -(h @ x)
+        return out
+
+    def _set_filter(self) -> None:
+        t = self._closed_loop
+        if self.law != "model" or t is None:
+            self._lfilter = None
+            return
+        q = self._q if self._q is not None else np.ones(t.shape[0])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lf = np.where(np.abs(t) > 0.0, -self.alpha * q / t, 0.0)
+        lf[0] = 0.0                       # the mean: the feedback integrator's business
+        lf[~np.isfinite(lf)] = 0.0
+        self._lfilter = lf
 
     # -- per sample ------------------------------------------------------------
     def bin(self, theta: float) -> int:
@@ -89,6 +157,7 @@ class IlcMemory:
         self._seen[j] = True
 
     def clear_trace(self) -> None:
+        self._gen = getattr(self, "_gen", 0) + 1   # the trace's generation: which switch it follows
         self._trace = [0.0] * self.n
         self._seen = [False] * self.n
 
@@ -97,7 +166,13 @@ class IlcMemory:
         return np.array(self._trace), np.array(self._seen, dtype=bool)
 
     def learning_increment(self, e: np.ndarray) -> np.ndarray:
-        """-e^{lambda0 t} (K_P e + K_D e'), advanced by ``lead`` samples (eq. 26 in e = y - y_d)."""
+        """-e^{lambda0 t} (K_P e + K_D e'), advanced by ``lead`` samples (eq. 26 in e = y - y_d).
+
+        With ``ilc.law`` model and a closed loop set (:meth:`set_closed_loop`): -alpha Q T^{-1} e instead.
+        """
+        lf = self._lfilter
+        if lf is not None:
+            return np.fft.irfft(np.fft.rfft(e) * lf, n=e.shape[0])
         de = (np.roll(e, -1) - np.roll(e, 1)) / (2.0 * self.dt)   # central difference: zero phase
         le = self.kp * e + self.kd * de
         if self.ki:
@@ -114,24 +189,55 @@ class IlcMemory:
 
         Bins not visited in the iteration (a speed change skips some) are filled by
         periodic linear interpolation; a trace that saw fewer than half the bins, or
-        holds a non-finite value, is not learned from.
+        holds a non-finite value, is not learned from.  The same as
+        ``commit(compute(take_trace()))``: the real-time loop runs the three apart.
         """
-        e, seen = self.trace()
+        return self.commit(self.compute(self.take_trace()))
+
+    # -- the update split (issue 12): take at the index, compute on a worker, commit at a sample ---
+    def take_trace(self) -> tuple[list[float], list[bool], list[float]]:
+        """Hand over the iteration's trace and the signal it was played with; the memory starts a fresh trace.
+
+        Cheap (no copy of the values: the lists change hands), so it runs at the index on the hot path.
+        """
+        taken = (self._trace, self._seen, self.u)
+        self._gen_taken = self._gen
         self.clear_trace()
+        return taken
+
+    def compute(self, taken: tuple[list[float], list[bool], list[float]]) -> list[float] | None:
+        """Pure: the next learned signal (eq. 26 + Q + lead) from a :meth:`take_trace`, or None if unusable.
+
+        Changes nothing, so it may run on another thread while the samples go on playing ``u``.
+        """
+        trace, seen_list, u = taken
+        e, seen = np.array(trace), np.array(seen_list, dtype=bool)
         n_seen = int(seen.sum())
         if n_seen < self.n // 2 or not np.all(np.isfinite(e[seen])):
-            return False
+            return None
+        sw = self._switch
+        if sw is not None and sw[1] == self._gen_taken and self._transient is not None and self._lfilter is not None:
+            start = 0 if seen[0] else int(np.argmax(seen))     # inline: the index; deferred: the swap
+            e = e - self._switch_transient(np.asarray(u) - np.asarray(sw[0]), start)
         if n_seen < self.n:
             idx = np.flatnonzero(seen)
             e = np.interp(np.arange(self.n), idx, e[idx], period=self.n)
-        new = apply_q(np.asarray(self.u) + self.learning_increment(e), self._q)
+        new = apply_q(np.asarray(u) + self.learning_increment(e), self._q)
         if not np.all(np.isfinite(new)):
+            return None
+        return new.tolist()
+
+    def commit(self, new: list[float] | None) -> bool:
+        """Play ``new`` (a :meth:`compute` result) from the next sample on; False for None."""
+        if new is None:
             return False
-        self.u = new.tolist()
+        self._switch = (self.u, self._gen)    # the signal replaced, and the trace that follows the switch
+        self.u = new
         self.iterations += 1
         return True
 
     def reset(self) -> None:
+        self._switch = None
         self.u = [0.0] * self.n
         self.iterations = 0
         self.clear_trace()
@@ -140,5 +246,6 @@ class IlcMemory:
         u = np.asarray(u, dtype=float)
         if u.shape != (self.n,) or not np.all(np.isfinite(u)):
             raise ValueError(f"learned signal must be {self.n} finite values")
+        self._switch = None
         self.u = u.tolist()
         self.iterations = int(iterations)

@@ -204,8 +204,10 @@ SPECS: tuple[Spec, ...] = (
        node="controller", live=True),
     _s("asmc.phi", 1.0e4, "adaptation rate phi of eq. (10), 1/m", 0.0, 1e9, node="controller", live=True),
     _s("asmc.epsilon", 20e-9, "dead zone epsilon of eq. (12), m", 0.0, 1e-3, node="controller", live=True),
-    _s("asmc.eta_max", 15.0, "upper bound of eta_hat, m/s^2 (eq. 10 alone grows without limit under noise)",
-       0.0, 1e4, node="controller", live=True),
+    _s("asmc.eta_max", 5.0, "upper bound of eta_hat (its projection, eq. 10), m/s^2: the loop gain k_n + "
+       "eta_hat/Delta stays <= 2500 1/s (eq. 10 alone grows without limit under noise; 15 = 4500 1/s lost the "
+       "4 kHz mode at zeta 0.02, issue 13); with an identification commission.gain_margin may lower it", 0.0, 1e4,
+       node="controller", live=True),
     _s("ilc.kp", 8.0e6, "learning gain K_P of eq. (26), 1/s^2", 0.0, 1e12, node="controller", live=True),
     _s("ilc.kd", 2000.0, "learning gain K_D of eq. (26), 1/s", 0.0, 1e8, node="controller", live=True),
     _s("ilc.ki", 8.0e9, "integral learning gain K_I, 1/s^3 (an extension of eq. 26; see ilc.py)", 0.0, 1e14,
@@ -219,10 +221,55 @@ SPECS: tuple[Spec, ...] = (
        node="controller", live=True),
     _s("ilc.max_authority", 5.0, "an ILC update whose learned signal needs more than this, max |u_ILC|/b, V, is "
        "refused (the old signal kept: a gain that learns garbage); 0 = no check", 0.0, 20.0, node="controller"),
+    # --- issue 13: model-based learning, notches, commissioning from identification ---------------------
+    _s("ilc.law", "model", "learning law: model (the inverse of the closed loop the learning sees, computed "
+       "from the controller's model, predictor, law and notches, inside the Q-filter band; core/"
+       "learning_filter.py) or pd (eq. 26 with ilc.kp, ilc.kd, ilc.ki, ilc.lambda0 and ilc.lead_samples)",
+       choices=("model", "pd"), node="controller", live=True),
+    _s("ilc.alpha", 0.9, "ilc.law model: the fraction of the error removed per iteration inside the band "
+       "(1 = dead-beat on the model)", 0.0, 1.5, node="controller", live=True),
+    _s("notch.freq_hz", [0.0], "notches in the command path at these frequencies, Hz (below Nyquist: a mode above "
+       "it is notched where it aliases; 0 = none); all 0: from ident.resonance_hz", 0.0, 1e5, node="controller"),
+    _s("notch.zeta", [0.0], "damping of each notch's zeros (the mode's own zeta: the notch cancels its peak)",
+       0.0, 1.0, node="controller"),
+    _s("notch.width", 0.3, "damping of the notches' poles (wider: tolerates more frequency error, more phase "
+       "lag below)", 0.01, 2.0, node="controller"),
+    _s("ident.delay_samples", -1.0, "computation delay measured by the identification, samples (-1: not "
+       "identified; else delay_comp_samples = its rounding and preview_samples = that + 0.25)", -1.0, 5.0,
+       node="controller"),
+    _s("ident.resonance_hz", [0.0], "resonances the identification found above the second-order fit, Hz (as "
+       "the sampled loop sees them: aliased below Nyquist; 0 = none)", 0.0, 1e5, node="controller"),
+    _s("ident.resonance_zeta", [0.0], "their damping ratios", 0.0, 1.0, node="controller"),
+    _s("commission.gain_margin", 2.0, "with an identified model (ident.delay_samples >= 0): the sliding "
+       "laws' loop gain k_n + eta_hat/Delta (and the PID's gains) are bounded so that the sampled loop on the "
+       "identified plant stays stable up to this factor more gain; 0 = no bound derived", 0.0, 10.0,
+       node="controller"),
     _s("reentry.blend_time", 3e-3, "bumpless re-entry (core/reentry.py): after an open-loop interval or a "
        "limited sample the law's reference is blended from the measured state back to z(theta) over this "
        "long, s; 0 = off (the limiter then holds state the law does not know: issue 9's limit cycle)",
        0.0, 0.1, node="controller"),
+    # --- real time (issue 12): the free-running loop, per-sample marks, timing --------------------------
+    _s("realtime.deadline", 1e-4, "a command that leaves the controller later than this after its sample was "
+       "latched (its stamp) misses the drive's next latch: marked late, per sample, s (one sample period)",
+       1e-6, 1.0, node="controller"),
+    _s("ilc.max_bad_fraction", 0.002, "an iteration in which more than this fraction of the samples had a late "
+       "command (the controller's own measure) is not learned from (counted, WARN); below it the late samples' "
+       "errors are left out of the trace (interpolated)", 0.0, 1.0, node="controller"),
+    _s("ilc.bad_window", 5, "errors of this many samples after a late command are not learned from (the plant "
+       "was driven by the held command; the closed loop settles in ~0.5 ms)", 0, 1000, node="controller"),
+    _s("realtime.warn_late_fraction", 0.001, "the controller's /diagnostics say WARN when an iteration had more "
+       "than this fraction of late commands", 0.0, 1.0, node="controller"),
+    _s("realtime.spin_time", 4e-5, "real-time loop: sleep until this long before a sample's latch, then spin, s",
+       0.0, 1e-2, node="controller"),
+    _s("realtime.priority", 50, "real-time loop: SCHED_FIFO priority of the hot thread (0: ordinary scheduling; "
+       "refused without CAP_SYS_NICE: logged)", 0, 99, node="controller"),
+    _s("realtime.cpu", -1, "real-time loop: pin the hot thread to this CPU (-1: no affinity; the slow thread "
+       "goes to the others)", -1, 1023, node="controller"),
+    _s("realtime.mlock", True, "real-time loop: mlockall(MCL_CURRENT | MCL_FUTURE) (no page faults on the hot "
+       "path; refused without CAP_IPC_LOCK: logged)", node="controller"),
+    _s("realtime.ilc_worker", True, "real-time loop: compute the ILC update on a worker from the trace taken at "
+       "the index and swap it in when ready (the samples before the swap play the previous signal and are not "
+       "learned from); false: inline at the index (lockstep always inline)", node="controller"),
     # --- nodes ----------------------------------------------------------------
     _s("mode", "lockstep", "simulator pacing: lockstep (sample k+1 only after command k) or free_running "
        "(wall clock at 1/sample_time)", choices=("lockstep", "free_running"), node="simulator"),
@@ -248,6 +295,14 @@ SPECS: tuple[Spec, ...] = (
        "(a lagging reader may lose samples)", 0, 9000, node="simulator"),
     _s("lockstep.acknowledgers", 1, "lockstep: acknowledgers on `progress` the simulator waits for and never "
        "runs ahead of (1 = the supervisor; + 1 per recorder started with --ack)", 0, 100, node="simulator"),
+    _s("lockstep.acknowledger_nodes", "supervisor fts_bag_record identify", "lockstep: the nodes whose "
+       "`progress` acknowledgements count (names relative to the simulator's namespace or absolute, space or "
+       "comma separated; * = any node): a message counts only if its publisher (GID in the message info, looked "
+       "up in the graph) belongs to such a node and its frame_id names that node; others are dropped (counted)",
+       node="simulator"),
+    _s("lockstep.ack_timeout", 10.0, "lockstep: an acknowledger that holds the cell and has not advanced for "
+       "this long no longer holds it (counted acknowledgers_timed_out, WARN, logged; its next acknowledgement "
+       "counts again), s; 0 = never", 0.0, 3600.0, node="simulator"),
     _s("lockstep.ack_every", 100, "supervisor: acknowledge on `progress` every this many samples taken (and "
        "whenever it has caught up)", 1, 10000, node="supervisor"),
     _s("lockstep.phase_wait", 5.0, "supervisor: longest it waits for a spindle phase message that is due at an "
@@ -261,6 +316,10 @@ SPECS: tuple[Spec, ...] = (
        "the supervisor is gone)", node="controller"),
     _s("max_extrapolation", 0.01, "longest the spindle phase is extrapolated before it counts as missing, s",
        1e-4, 10.0, node=CS),
+    _s("safety.phase_tolerance", 0.05, "a spindle phase message within max_extrapolation of the stream is taken "
+       "only on the stream's grid (newest + whole periods) and with its angle within this of where the tracked "
+       "speed (between the newest message's and its own) puts it; else dropped, counted "
+       "(phase_rejected_inconsistent), rad", 1e-9, 3.14, node=CS),
     _s("iterations", 10, "supervisor: iterations in the run (0 = unlimited)", 0, 10**9, node="supervisor"),
     _s("on_done", "stop", "supervisor after the last iteration or on convergence: stop the run, freeze "
        "learning, or continue", choices=("stop", "freeze", "continue"), node="supervisor"),
@@ -324,7 +383,8 @@ SPECS: tuple[Spec, ...] = (
        node="simulator"),
     _s("hf_mode.enabled", True, "unmodelled high-frequency mode in series with G (§5.2, Fig. 5)",
        node="simulator"),
-    _s("hf_mode.freq_hz", 4000.0, "unmodelled mode frequency, Hz", 300.0, 4990.0, node="simulator"),
+    _s("hf_mode.freq_hz", 4000.0, "unmodelled mode frequency, Hz (above the 5 kHz Nyquist frequency too: the "
+       "plant is discretised exactly, the mode aliases as on a rig)", 300.0, 20000.0, node="simulator"),
     _s("hf_mode.zeta", 0.05, "unmodelled mode damping ratio", 0.001, 2.0, node="simulator"),
     _s("hysteresis.enabled", True, "Bouc-Wen piezo hysteresis H(t) of eq. (3)", node="simulator"),
     _s("hysteresis.alpha", 0.27, "Bouc-Wen alpha (dimensionless, h in V)", 0.0, 5.0, node="simulator"),
@@ -354,6 +414,12 @@ SPECS: tuple[Spec, ...] = (
        live=True),
     _s("spindle.ripple", 0.0, "relative speed ripple amplitude (0.05 = +-5 %)", 0.0, 0.5, node="simulator"),
     _s("spindle.ripple_hz", 0.7, "speed ripple frequency, Hz", 0.0, 100.0, node="simulator"),
+    # two axes on one spindle (launch/two_axes.launch.py): one drive publishes the machine's phase
+    _s("spindle.publish", True, "this drive publishes the spindle phase (`spindle`); false: the phase is the "
+       "machine's, published by another axis's drive: this one starts after that phase stream has begun",
+       node="simulator"),
+    _s("spindle.readers", 0, "spindle source: the first sample waits for this many readers of `spindle` (two axes: "
+       "2 per axis); 0 = expect_subscribers + extra_subscribers", 0, 100, node="simulator"),
 )
 
 SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}

@@ -17,6 +17,15 @@ ahead of the newest one, or more than the window behind it, is not taken (one me
 stamped +1000 s must not become the phase of every later sample); ``follow`` such messages
 in a row that go on consistently from the jump are taken together (the stream really
 jumped: a restarted simulator, whose stamps start again at 0, is followed).
+
+Consistency (``tolerance`` given, issue 10): within the window, a message must also fit the stream
+it joins.  Its stamp must lie on the stream's grid (newest + a whole number of the stream's period:
+a lost message is fine, one 10 samples ahead is not), and its angle must be where the tracked
+speed puts it: theta_m within ``tolerance`` of theta_n + omega dt for an omega between the newest
+message's and its own (a speed step between two messages, as a CNC's, lies in that band; a band
+wider than a quarter turn is no spindle's).  Else it is not taken (``rejected_inconsistent``): one
+peer's message neither moves the phase nor the period (``period_ns``: set by the first interval
+and by a followed jump only), so a receiver never waits for a message the fake made "due".
 """
 from __future__ import annotations
 
@@ -26,6 +35,7 @@ from collections import deque
 from .guard import NEVER, JumpFollower
 
 TWO_PI = 2.0 * math.pi
+HALF_PI = 0.5 * math.pi
 INF = math.inf
 REJECTED, ACCEPTED, FOLLOWED = 0, 1, 2
 
@@ -48,13 +58,19 @@ class PhaseTracker:
         self.t_ns = 0
         self.rejected_old = 0           # duplicates and out-of-order messages (within the window behind)
         self.rejected_jump = 0          # implausible: more than the window ahead or behind, not (yet) followed
+        self.rejected_inconsistent = 0  # within the window, but off the stream's grid or its angle (tolerance)
+        self.period_ns = 0              # the stream's period (0: not known yet)
         self._run: list[tuple[int, float, float]] = []
         self.set_plausibility(window_ns, follow)
 
-    def set_plausibility(self, window_ns: float, follow: int) -> None:
-        """Messages more than ``window_ns`` ahead of or behind the newest are taken only as a run of ``follow``."""
+    def set_plausibility(self, window_ns: float, follow: int, tolerance: float = INF) -> None:
+        """Messages more than ``window_ns`` ahead of or behind the newest are taken only as a run of ``follow``;
+        with a finite ``tolerance`` (rad) one within the window must fit the stream's grid and angle too."""
         if not window_ns > 0:
             raise ValueError(f"PhaseTracker: window_ns must be > 0, got {window_ns!r}")
+        if not tolerance > 0:
+            raise ValueError(f"PhaseTracker: tolerance must be > 0, got {tolerance!r}")
+        self.tolerance = tolerance
         self.window_ns = window_ns
         self.jumps = JumpFollower(window_ns, follow if follow > 0 else NEVER)
         self._run.clear()
@@ -81,9 +97,14 @@ class PhaseTracker:
         if h:
             newest = h[-1][0]
             if newest < t_ns <= newest + self.window_ns:
+                if self.tolerance < INF and not self._consistent(theta, omega, t_ns):
+                    self.rejected_inconsistent += 1
+                    return REJECTED
                 if self._run:
                     self._run.clear()
                     self.jumps.forget()
+                if not self.period_ns or self.tolerance == INF:    # (no consistency check: every interval)
+                    self.period_ns = t_ns - newest
                 self._append(theta, omega, t_ns)
                 return ACCEPTED
             if newest - self.window_ns <= t_ns <= newest:
@@ -109,8 +130,25 @@ class PhaseTracker:
             self._hist.clear()
         for t, th, w in run:
             self._append(th, w, t)
+        # the followed stream's own period (a restarted drive may publish at another rate)
+        self.period_ns = run[-1][0] - run[-2][0] if len(run) > 1 else 0
         run.clear()
         return FOLLOWED
+
+    def _consistent(self, theta: float, omega: float, t_ns: int) -> bool:
+        """On the stream's grid, and the angle where a speed between the newest message's and this one's puts it."""
+        t0, th0, w0, _ = self._hist[-1]
+        p = self.period_ns
+        if p and (t_ns - t0) % p:
+            return False                    # off the grid: not the drive's stamp
+        if not (math.isfinite(theta) and math.isfinite(omega) and math.isfinite(th0) and math.isfinite(w0)):
+            return True                     # a bad value is passed on: the receiver's guard rejects it
+        dt = (t_ns - t0) * 1e-9
+        lo, hi = min(w0, omega) * dt, max(w0, omega) * dt
+        if hi - lo > HALF_PI:
+            return False
+        d = (theta - th0 - 0.5 * (lo + hi) + math.pi) % TWO_PI - math.pi
+        return abs(d) <= 0.5 * (hi - lo) + self.tolerance
 
     def _append(self, theta: float, omega: float, t_ns: int) -> None:
         h = self._hist

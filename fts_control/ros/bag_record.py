@@ -58,7 +58,7 @@ def _deep(profile):
 
 
 #: the volatile per-sample topics whose writers must be matched before an acknowledging recorder says ready
-SAMPLE_TOPICS = ("encoder", "spindle", "command", "controller_state", "/clock")
+SAMPLE_TOPICS = ("encoder", "spindle", "command", "controller_state", "clock")
 ACK_EVERY = 100
 
 

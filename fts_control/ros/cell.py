@@ -47,11 +47,14 @@ def ros_args(scenario: str, profile: str, files: list[str], law: str, iterations
     return args + extra
 
 
-def run_composed(args: list[str], namespace: str, loop_class: type | None = None) -> int:
+def run_composed(args: list[str], namespace: str, loop_class: type | None = None, realtime: bool = True,
+                 report: dict | None = None) -> int:
     """The three nodes in this process, one thread, one inline loop; returns the exit code.
 
     ``loop_class``: the loop to run them in (default :class:`~fts_control.ros.inline_loop.InlineLoop`);
-    the transport benchmark passes a subclass that times the samples.
+    the transport benchmark passes a subclass that times the samples.  Free-running with ``realtime``
+    (default): the real-time loop of :mod:`fts_control.ros.realtime` instead (the drive's sample clock,
+    direct hand-over); what it measured goes into ``report``.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -66,7 +69,8 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
         try:
             sim = SimulatorNode(namespace=namespace)
             ctl = ControllerNode(namespace=namespace)
-            sup = SupervisorNode(namespace=namespace)
+            rt = realtime and not sim.lockstep
+            sup = SupervisorNode(namespace=namespace, timing_columns=not sim.lockstep)
         except (P.ParameterError, ValueError) as exc:
             print(f"cell: {exc}", file=sys.stderr)
             return 2
@@ -92,15 +96,26 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
             print("cell: the nodes (and the recorders asked for) did not discover each other", file=sys.stderr)
             return 1
         t0 = time.monotonic()
-        sim.start()
-        loop.run_until(lambda: sup.done or sim.done)
+        if rt:
+            from . import realtime as realtime_loop
+            got = realtime_loop.run(sim, ctl, sup, ex, loop.errors, ctl.get_logger().info)
+            if report is not None:
+                report.update(got)
+        else:
+            sim.start()
+            loop.run_until(lambda: sup.done or sim.done)
         wall = time.monotonic() - t0
         if not rclpy.ok():
             return 0
         for _ in range(10):
             ex.spin_once(timeout_sec=0.005)
+        if report is not None:              # per iteration: (e_rms nm, true e_rms nm) as in the table
+            report["e_rms_nm"] = [[m.e_rms_nm, mt.e_rms_nm if mt else None] for m, mt in sup.results]
+            report.setdefault("samples", sim.plant.k)
+            report.setdefault("wall_s", wall)
         extra = "" if sim.lockstep else (f", {sim.missing_commands} missing and {sim.late_commands} late "
-                                         f"commands at rate_factor {sim.p['rate_factor']}")
+                                         f"commands at rate_factor {sim.p['rate_factor']}"
+                                         + (", real-time loop" if rt else ""))
         print(f"# {sim.plant.k} samples in {wall:.2f} s wall: {sim.plant.k / wall:.0f} samples/s "
               f"({sim.p['mode']}, composed{extra})", flush=True)
         return 0
@@ -168,6 +183,8 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", default="lockstep", choices=("lockstep", "free_running"))
     ap.add_argument("--separate", action="store_true", help="three processes instead of one")
     ap.add_argument("--rate-factor", type=float, default=1.0, help="free_running: pace as a fraction of real time")
+    ap.add_argument("--no-realtime", action="store_true",
+                    help="free_running, composed: the inline loop over DDS instead of the real-time loop")
     ap.add_argument("--extra-subscribers", type=int, default=0, metavar="N",
                     help="the first sample waits for N more subscribers (recorders: ros2 bag record, bag_record)")
     ap.add_argument("--ack-recorders", type=int, default=0, metavar="M",
@@ -185,7 +202,7 @@ def _main(argv: list[str] | None = None) -> int:
           f"{'separate processes' if a.separate else 'composed'}, {a.mode}", flush=True)
     if a.separate:
         return run_separate(args, a.namespace)
-    return run_composed(args, a.namespace)
+    return run_composed(args, a.namespace, realtime=not a.no_realtime)
 
 
 if __name__ == "__main__":

@@ -52,10 +52,12 @@ from std_srvs.srv import SetBool, Trigger
 
 from ..core import params as P
 from ..core import persistence
+from ..core.config import RealtimeConfig
 from ..core.controller import Controller
 from ..core.guard import SourceFilter
 from ..core.safety import SafeController
 from . import guards, inline_loop, message_info, parameters, path_worker, process, qos, spindle_input, stamps
+from .realtime_timing import TIMING_KEYS, ClockLine, TimingLog, summarize
 from .wire import JointStateWire, decode
 
 ROLES = P.roles("controller")   # its own parameters and the shared ones (core.params)
@@ -125,6 +127,22 @@ class ControllerNode(LifecycleNode):
         self.late_announcements = 0      # indexes reached before the announcement (waited past lockstep.wait)
         self.skipped_boundaries = 0      # boundaries that should have learned and did not
         self.last_skip = ""
+        # issue 12: own timing (wall time base only), the drive seam's direct hand-over
+        self.timing = TimingLog()
+        self.timing_done: dict[int, dict] = {}     # iteration -> figures (realtime_timing.summarize)
+        self.timing_chunks: list = []              # every iteration's latencies (s), for the run's percentiles
+        self.latched_at: float | None = None       # host time the drive latched the sample (composed)
+        self.command_sink = None                   # composed with the drive: its on_command, called first
+        self.defer = None                          # composed real-time loop: runs a callable off the hot path
+        self._clock_line = ClockLine()
+        self._deadline = 1e-4
+        self._warn_late = 0.001
+        self.late_commands = 0
+        self.late_iterations = 0                   # iterations above realtime.warn_late_fraction
+        self._k_seen = -1
+        self._deferred_failed_seen = 0
+        self._unlearned_seen = 0
+        self.indexes = 0                           # spindle indexes seen = iterations ended (the supervisor's count)
 
     # -- lifecycle ---------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -147,8 +165,11 @@ class ControllerNode(LifecycleNode):
         self._reactivate = False
         self.ts_ns = int(round(float(p["sample_time"]) * 1e9))
         self.spindle.max_ns = int(p["max_extrapolation"] * 1e9)
-        self.spindle.tracker.set_plausibility(self.spindle.max_ns, p["safety.stamp_follow"])
+        self.spindle.tracker.set_plausibility(self.spindle.max_ns, p["safety.stamp_follow"],
+                                              p["safety.phase_tolerance"])
         self._source_check(p)
+        rt = RealtimeConfig.from_params(p)
+        self._deadline, self._warn_late = float(rt.deadline), float(rt.warn_late_fraction)
         lockstep_wait = p["lockstep.wait"] if not self._wall else 0.0     # free-running: never wait
         self.spindle.wait = self._boundary_wait = lockstep_wait
         self._restore(p)
@@ -232,6 +253,9 @@ class ControllerNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         if self._reactivate:                         # the stamps went on while off: re-arm, re-enter bumplessly
             self.safe.reactivate()
+            # ... and the wall-clock liveness counts from now: while inactive the samples were not judged (their
+            # stamps ran past the plausibility window), so its clock had stopped (issue 9: a stale fault at once)
+            self._last_wall = time.monotonic()
         self._reactivate = False
         self.active = True
         if self.safe.faulted:                        # lifecycle active, output held at the safe voltage
@@ -319,7 +343,12 @@ class ControllerNode(LifecycleNode):
             src.learn(info.gid)                      # the first accepted sample's publisher is the drive
         self._publish(t_ns, core.yd, u)
         self.samples += 1
-        if expect and core.learned == learned_before:
+        if self._wall:                               # free-running, a rig: how late did this command leave?
+            self._note_latency(t_ns, now)
+        if expect and core.learned == learned_before and not core.update_pending:
+            self._skipped(t_ns)
+        elif core.deferred_failed != self._deferred_failed_seen:
+            self._deferred_failed_seen = core.deferred_failed
             self._skipped(t_ns)
         if core.learned != self._learned_seen:       # a boundary learned: save it (worker thread)
             self._learned_seen = core.learned
@@ -329,8 +358,55 @@ class ControllerNode(LifecycleNode):
         if self.samples % self.state_div == 0:
             self._publish_state(t_ns)
 
+    def _note_latency(self, t_ns: int, t_in: float) -> None:
+        """Issue 12: the command's latency from its sample's latch (the drive's, or the clock line's estimate);
+        later than ``realtime.deadline``: marked late (the core leaves the next errors out of learning)."""
+        t_out = time.monotonic()
+        tl = self.timing
+        k = t_ns // self.ts_ns
+        if k > self._k_seen + 1 and self._k_seen >= 0:
+            tl.missing += k - self._k_seen - 1       # samples that never came (lost on the way)
+        if k > self._k_seen:
+            self._k_seen = k
+        latched = self.latched_at
+        if latched is None:
+            latched = self._clock_line.latched(t_ns * 1e-9, t_in)
+            if latched is None:
+                return
+        lat = t_out - latched
+        tl.add(lat)
+        if lat > self._deadline:
+            tl.late += 1
+            self.late_commands += 1
+            self.core.mark_late()
+
+    def _close_timing(self) -> None:
+        """At the index: the finished iteration's timing, summarized off the hot path when composed."""
+        self.indexes += 1                             # (the core stops counting boundaries while faulted)
+        n_it = self.indexes
+        buf, n, late, missing = self.timing.take()
+        if not n and not missing:
+            return
+        if late > self._warn_late * max(n, 1):
+            self.late_iterations += 1
+        if self.defer is not None:
+            import numpy as np
+            chunk = np.frombuffer(buf, dtype=float, count=n)
+            self.defer(lambda: self._timing_summary(n_it, chunk, n, late, missing))
+        else:
+            import numpy as np
+            self._timing_summary(n_it, np.frombuffer(buf, dtype=float, count=n), n, late, missing)
+
+    def _timing_summary(self, iteration: int, chunk, n: int, late: int, missing: int) -> None:
+        chunk = chunk.copy()                          # the log's buffer is reused at the next index
+        self.timing_chunks.append(chunk)
+        self.timing_done[iteration] = summarize(iteration, chunk, n, late, missing)
+        self.publish_diagnostics()                    # on /diagnostics (and in a bag) at each iteration
+
     def _at_index(self, t_ns: int) -> None:
         """A spindle index: in lockstep, the announcement of the previous boundary is taken before it."""
+        if self._wall:
+            self._close_timing()
         need, self._index_ns = self._index_ns, t_ns
         self._announcement_missing = self._announced_ns < need
         if self._boundary_wait <= 0.0 or not self._announcement_missing:
@@ -357,10 +433,22 @@ class ControllerNode(LifecycleNode):
         return core.ilc is not None and on and not safe.faulted and self._announced_learn and self._announced_ns >= 0
 
     def _skipped(self, t_ns: int) -> None:
-        why = ("the supervisor's announcement of the previous boundary had not come" if self._announcement_missing
-               else "samples lost or rejected in the iteration, or the trace was unusable")
+        core = self.core
+        if self._announcement_missing:
+            why = "the supervisor's announcement of the previous boundary had not come"
+        elif core.unlearned_late != self._unlearned_seen:
+            n, late = core.last_marks
+            why = (f"{late} of {n} commands late (more than ilc.max_bad_fraction {core.max_bad_fraction:g}): "
+                   "not the law's")
+        else:
+            why = "samples lost or rejected in the iteration, or the trace was unusable"
+        self._unlearned_seen = core.unlearned_late
         self.skipped_boundaries += 1
-        self.last_skip = f"boundary {self.core.boundaries} at t = {t_ns * 1e-9:.4f} s: {why}"
+        self.last_skip = f"boundary {core.boundaries} at t = {t_ns * 1e-9:.4f} s: {why}"
+        if self.defer is not None:                   # composed real time: log and publish off the hot path
+            note = self.last_skip
+            self.defer(lambda: (self.get_logger().warning(f"learning skipped at {note}"), self.publish_diagnostics()))
+            return
         self.get_logger().warning(f"learning skipped at {self.last_skip}")
         self.publish_diagnostics()
 
@@ -402,7 +490,10 @@ class ControllerNode(LifecycleNode):
         return lt
 
     def _publish(self, t_ns: int, yd: float, u: float) -> None:
-        self.pub_cmd.publish(self._cmd.pack(t_ns, (yd, u)))
+        raw = self._cmd.pack(t_ns, (yd, u))
+        if self.command_sink is not None:            # composed with the drive: the DAC gets it first
+            self.command_sink(raw)
+        self.pub_cmd.publish(raw)
 
     def _publish_state(self, t_ns: int) -> None:
         st = self.core.state()
@@ -519,6 +610,7 @@ class ControllerNode(LifecycleNode):
         values.update(inline_loop.intake_values(self.sub_enc, self.sub_spindle))    # floods show here
         values.update(skipped_boundaries=self.skipped_boundaries, late_announcements=self.late_announcements,
                       last_skip=self.last_skip, **self.spindle.summary())
+        values.update(self._timing_values())
         if self.callback_errors.total:
             values["callback_errors"] = self.callback_errors.summary()
             values["last_callback_error"] = self.callback_errors.last
@@ -533,20 +625,40 @@ class ControllerNode(LifecycleNode):
         elif self.skipped_boundaries:
             level, msg = DiagnosticStatus.WARN, (f"{self.skipped_boundaries} boundaries did not learn "
                                                  f"(last: {self.last_skip})")
+        elif c.unlearned_late or self.late_iterations:
+            level, msg = DiagnosticStatus.WARN, (f"deadline missed: {self.late_commands} late commands, "
+                                                 f"{self.late_iterations} iterations above realtime.warn_late_fraction "
+                                                 f"{self._warn_late:g}, {c.unlearned_late} not learned from "
+                                                 f"(ilc.max_bad_fraction {c.max_bad_fraction:g})")
         elif self.spindle.late or self.spindle.timeouts:
             level, msg = DiagnosticStatus.WARN, (f"{self.spindle.late} phase messages came after the sample they "
                                                  f"cover, {self.spindle.timeouts} waits timed out")
         elif self._persistence_problem():
             level, msg = DiagnosticStatus.WARN, f"persistence: {self._persistence_problem()}"
-        elif s["rejected"] or self.no_phase or self.src_enc is not None and self.src_enc.rejected:
+        elif (s["rejected"] or self.no_phase or self.src_enc is not None and self.src_enc.rejected
+              or self.spindle.tracker.rejected_inconsistent):
+            odd = self.spindle.tracker.rejected_inconsistent
             level, msg = DiagnosticStatus.WARN, (f"{s['rejected']} bad inputs rejected"
                                                  + (f", {self.src_enc.rejected} samples from another publisher "
                                                     "than the drive dropped" if self.src_enc is not None
-                                                    and self.src_enc.rejected else ""))
+                                                    and self.src_enc.rejected else "")
+                                                 + (f", {odd} phase messages off the stream dropped" if odd else ""))
         else:
             level, msg = DiagnosticStatus.OK, "active" if self.active else "inactive (safe voltage)"
         return DiagnosticStatus(level=level, name=name, message=msg, hardware_id="fts_control",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def _timing_values(self) -> dict:
+        """Issue 12: late commands (own measure), the last iteration's latency figures, the deferred update."""
+        c = self.core
+        out: dict = {"late_commands": self.late_commands, "late_iterations": self.late_iterations,
+                     "unlearned_late_iterations": c.unlearned_late, "ilc_swap_samples_max": c.swap_samples_max,
+                     "ilc_deferred": c.defer is not None}
+        if self.timing_done:
+            t = self.timing_done[max(self.timing_done)]
+            out.update({f"timing.{k}": (f"{t[k]:.1f}" if isinstance(t[k], float) else t[k])
+                        for k in TIMING_KEYS})
+        return out
 
     def _input_values(self) -> dict:
         """What was refused on the way in besides the guard's reasons: source, stamp jumps, tool paths."""

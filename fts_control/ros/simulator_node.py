@@ -3,8 +3,8 @@
     ros2 run fts_control simulator --ros-args --params-file config/scenarios/nominal.yaml
 
 Publishes ``encoder`` (every sample), ``spindle`` (every ``spindle_divider``),
-``/clock`` (every ``clock_divider``; stamps carry the exact sample time) and
-``/diagnostics``; takes ``command``.  Modes:
+``clock`` (every ``clock_divider``; stamps carry the exact sample time; in the cell's namespace:
+``/clock`` without one) and ``/diagnostics``; takes ``command``.  Modes:
 
 * ``lockstep`` (default): sample k+1 goes out only after the command for sample k
   came back *and* no acknowledger on ``progress`` (the supervisor; a recorder started
@@ -36,7 +36,7 @@ from std_srvs.srv import Trigger
 from fts_sim.plant import FtsPlant
 
 from ..core import params as P
-from . import inline_loop, parameters, process, qos, stamps
+from . import inline_loop, message_info, parameters, process, qos, stamps
 from .wire import JointStateWire, decode
 
 
@@ -54,11 +54,20 @@ class SimulatorNode(Node):
         self.n_ackers = self.p["lockstep.acknowledgers"] if self.ack_window else 0
 
         self.pub_enc = self.create_publisher(JointState, "encoder", qos.QOS_SAMPLES)
-        self.pub_spindle = self.create_publisher(JointState, "spindle", qos.QOS_PHASE)
-        self.pub_clock = self.create_publisher(Clock, "/clock", qos.QOS_CLOCK)
+        self.pub_spindle = (self.create_publisher(JointState, "spindle", qos.QOS_PHASE)
+                            if self.p["spindle.publish"] else None)
+        self.pub_clock = self.create_publisher(Clock, "clock", qos.QOS_CLOCK)   # per cell: see topics.py
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.QOS_DIAG)
         self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, qos.QOS_SAMPLES, raw=True)
-        self.sub_progress = self.create_subscription(JointState, "progress", self.on_progress, qos.QOS_PROGRESS)
+        # raw and taken with its message info only (the publisher's GID: who may acknowledge, issue 10)
+        self.sub_progress = self.create_subscription(JointState, "progress", self.on_progress, qos.QOS_PROGRESS,
+                                                     raw=True, callback_group=inline_loop.InlineOnly())
+        # two axes on one spindle: the phase is the machine's (another drive publishes it); this drive only
+        # watches it to start after it has begun (its own spindle model runs the same motion, unpublished)
+        self.spindle_source = self.p["spindle.publish"]
+        self.sub_machine_spindle = None if self.spindle_source else self.create_subscription(
+            JointState, "spindle", self._on_machine_spindle, qos.QOS_PHASE)
+        self.machine_spindle_seen = 0      # phase messages of the machine's stream seen before the start
         self.create_service(Trigger, "~/stop", self._srv_stop)
         self.create_timer(1.0, self.publish_diagnostics)
         parameters.live_parameter_guard(self, self.p, self._apply_live)
@@ -91,14 +100,31 @@ class SimulatorNode(Node):
         self.credit_wait_s = 0.0   # wall time spent waiting for them
         self.ackers_lost = 0       # acknowledgers dropped: gone from the graph without saying so
         self._last_graph_check = 0.0
+        # who may acknowledge (lockstep.acknowledger_nodes): the node of the message's publisher, from its GID
+        self._ack_nodes = self._acknowledger_nodes(self.p["lockstep.acknowledger_nodes"])
+        self._ack_taker = message_info.taker(self.sub_progress)
+        self._ack_owner: dict[int, str] = {}       # progress publisher GID -> its node (the graph, cached)
+        self._ack_lookup_at = -1.0
+        self._ack_gid: dict[str, int | None] = {}  # acknowledger -> its publisher's GID
+        self._ack_moved: dict[str, float] = {}     # acknowledger -> when it last joined or advanced (monotonic)
+        self.progress_rejected = 0    # acknowledgements of a publisher that is no acknowledger node (dropped)
+        self.ackers_timed_out = 0     # acknowledgers that held the cell lockstep.ack_timeout without advancing
+        self._refused_logged: set[str] = set()
+        self._local: tuple | None = None   # composed with its controller: direct sinks (connect_local)
+        self._cmd_at = 0.0                 # composed: host time the newest command came
+        self._u_dac = 0.0                  # composed: the command on the DAC
+        self._period = self.p["sample_time"] / self.p["rate_factor"]
 
     # -- per sample ---------------------------------------------------------------
     def publish_sample(self) -> None:
+        if self._local is not None:          # composed with its controller (real-time loop): hand over first
+            self._publish_local()
+            return
         plant = self.plant
         k = plant.k
         self.k = k
         t_ns = k * self.ts_ns
-        if k % self.spindle_div == 0:
+        if k % self.spindle_div == 0 and self.spindle_source:
             # the phase message of this stamp goes just before its encoder sample: a receiver that
             # drains the spindle subscription before deciding sample k has it (and waits for it in
             # lockstep when the stream's period says it is due)
@@ -148,22 +174,39 @@ class SimulatorNode(Node):
                 return
             if k < self.k:                   # after its sample's deadline: a DAC takes it when it comes
                 self.late_commands += 1
+            elif self._local is not None:    # composed: judged on the host clock against the next latch
+                self._cmd_at = time.monotonic()
+                if self._cmd_at > self._t0 + (k + 1) * self._period:
+                    self.late_commands += 1
             self._newest_cmd = k
             self._got_command_for = k
             self.u_last = u
 
     # -- lockstep credit ------------------------------------------------------------
-    def on_progress(self, msg: JointState) -> None:
-        """An acknowledgement: ``frame_id`` has taken every encoder sample up to ``position[0]``."""
+    @inline_loop.with_message_info
+    def on_progress(self, raw: bytes, info: Any = None) -> None:
+        """An acknowledgement: ``frame_id`` has taken every encoder sample up to ``position[0]``.
+
+        It counts only if its publisher belongs to an acknowledger node that the frame_id names
+        (:meth:`_counts`): a peer's message neither joins, replaces nor holds an acknowledger.
+        """
+        try:
+            msg = decode(raw)
+        except Exception:                         # bytes that are no JointState: a peer's
+            self.progress_rejected += 1
+            return
         who = msg.header.frame_id
         if not who or not len(msg.position):
             return
         k = msg.position[0]
         if not math.isfinite(k):
             return
+        if not self._counts(who, info.gid if info is not None else None):
+            return
         k = int(k)
+        now = time.monotonic()
         if k == -2:                               # leaving: it no longer holds the cell
-            if self.acked.pop(who, None) is not None:
+            if self._forget(who):
                 self.get_logger().info(f"acknowledger {who} left")
         elif k < 0:                               # ready: counted from the next sample it can take
             if who not in self.acked:
@@ -171,18 +214,74 @@ class SimulatorNode(Node):
                 # would hold the cell until DDS drops its participant (Fast DDS's lease, ~20 s)
                 name = who.rsplit("@", 1)[0]
                 for old in [w for w in self.acked if w.rsplit("@", 1)[0] == name]:
-                    del self.acked[old]
+                    self._forget(old)
                     self.ackers_lost += 1
                     self.get_logger().warning(f"acknowledger {old} replaced by {who} (restarted)")
                 self.acked[who] = self.k
+                self._ack_moved[who] = now
                 if self.started:
                     self.get_logger().info(f"acknowledger {who} joined at sample {self.k + 1}")
         elif who in self.acked:
             if k > self.acked[who]:
                 self.acked[who] = k
+                self._ack_moved[who] = now
         else:
             self.acked[who] = k
+            self._ack_moved[who] = now
         self._update_credit()
+
+    def _acknowledger_nodes(self, text: str) -> set[str] | None:
+        """lockstep.acknowledger_nodes as fully qualified node names (None: any node)."""
+        names = text.replace(",", " ").split()
+        if "*" in names:
+            return None
+        ns = self.get_namespace().rstrip("/")
+        return {n if n.startswith("/") else f"{ns}/{n}" for n in names}
+
+    def _progress_publishers(self) -> dict[int, str]:
+        """GID -> fully qualified node of every publisher of ``progress`` in the graph."""
+        return {message_info.gid_key(i.endpoint_gid): f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                for i in self.get_publishers_info_by_topic(self.sub_progress.topic_name)}
+
+    def _counts(self, who: str, gid: int | None) -> bool:
+        """An acknowledgement counts if ``who`` (node@process) names an acknowledger node and, with the
+        message info, the publisher ``gid`` belongs to that very node (the graph; looked up again for an
+        unknown GID at most every 50 ms, so a flood of strangers costs little).  Else dropped, counted."""
+        name = who.rsplit("@", 1)[0]
+        if self._ack_nodes is not None and name not in self._ack_nodes:
+            return self._refuse(who, "not one of lockstep.acknowledger_nodes")
+        if gid is not None:
+            owner = self._ack_owner.get(gid)
+            if owner is None:
+                now = time.monotonic()
+                if now - self._ack_lookup_at >= 0.05:
+                    self._ack_lookup_at = now
+                    self._ack_owner = self._progress_publishers()
+                    owner = self._ack_owner.get(gid)
+            if owner != name:
+                # (an acknowledger's first message may come before the graph names it: it repeats -1)
+                return self._refuse(who, f"its publisher is {'node ' + owner if owner else 'not in the graph'}")
+        self._ack_gid[who] = gid
+        return True
+
+    def _refuse(self, who: str, why: str) -> bool:
+        self.progress_rejected += 1
+        if len(self._refused_logged) < 20 and who not in self._refused_logged:
+            self._refused_logged.add(who)
+            self.get_logger().warning(f"progress from {who[:80]!r} does not count ({why}): dropped")
+        return False
+
+    def _forget(self, who: str) -> bool:
+        """``who`` no longer holds the cell; False if it was not an acknowledger."""
+        self._ack_gid.pop(who, None)
+        self._ack_moved.pop(who, None)
+        return self.acked.pop(who, None) is not None
+
+    def take_progress(self) -> None:
+        """Take the acknowledgements waiting (before the start, when the inline loop does not run yet)."""
+        t = self._ack_taker
+        while (raw := t.take()) is not None:
+            self.on_progress(raw, t)
 
     def _update_credit(self) -> None:
         self._min_acked = min(self.acked.values()) if self.acked else -1
@@ -202,14 +301,36 @@ class SimulatorNode(Node):
         if now - self._last_graph_check < 1.0:
             return
         self._last_graph_check = now
-        alive = self.sub_progress.get_publisher_count()
-        while len(self.acked) > alive:
-            who = min(self.acked, key=self.acked.get)
-            del self.acked[who]
+        owners = self._ack_owner = self._progress_publishers()
+        gone = [w for w in self.acked if self._ack_gid.get(w) is not None and self._ack_gid[w] not in owners]
+        while True:                 # without message info (no GID): by count, the slowest first
+            blind = [w for w in self.acked if self._ack_gid.get(w) is None and w not in gone]
+            if not blind or len(self.acked) - len(gone) <= len(owners):
+                break
+            gone.append(min(blind, key=self.acked.get))
+        for who in gone:
+            self._forget(who)
             self.ackers_lost += 1
             self.get_logger().warning(f"acknowledger {who} is gone (no progress publisher left for it): "
                                       "the cell no longer waits for it")
         self._update_credit()
+
+    def _drop_stuck_acknowledgers(self, now: float) -> None:
+        """Held ``lockstep.ack_timeout`` by acknowledgers that have not advanced for as long: they no longer
+        hold the cell (a hung process; one that advances again counts again)."""
+        limit = self.p["lockstep.ack_timeout"]
+        if not limit or not self._held or now - self._held_since < limit:
+            return
+        k = self.plant.k
+        stuck = [w for w, a in self.acked.items()
+                 if k - a > self.ack_window and now - self._ack_moved.get(w, 0.0) >= limit]
+        for who in stuck:
+            self._forget(who)
+            self.ackers_timed_out += 1
+            self.get_logger().warning(f"acknowledger {who} held the cell {limit:g} s without advancing "
+                                      "(lockstep.ack_timeout): the cell no longer waits for it")
+        if stuck:
+            self._update_credit()
 
     def ready(self) -> bool:
         """The acknowledgers the run waits for have said they are ready."""
@@ -227,12 +348,14 @@ class SimulatorNode(Node):
             if self._held:
                 if now - self._held_since >= 1.0:
                     self._drop_vanished_acknowledgers(now)
+                    self._drop_stuck_acknowledgers(now)
                 rs = self.p["resend_timeout"]
                 if rs and now - self._sent_at >= rs:
                     # held for credit: the last sample again, a heartbeat (same stamp, already answered):
                     # the sample clock is paused, the drive is alive, so the controller's liveness check
                     # (safety.liveness_timeout) does not take a waiting cell for a dead one
-                    self.pub_spindle.publish(self._spd)
+                    if self.spindle_source:
+                        self.pub_spindle.publish(self._spd)
                     self.pub_enc.publish(self._enc_bytes)
                     self.resent += 1
                     self._sent_at = now
@@ -243,23 +366,39 @@ class SimulatorNode(Node):
             if now - self._sent_at >= rs:
                 # the last phase message as it was (same stamp: a receiver that has it drops the copy; a
                 # restarted controller extrapolates from it as from the original), then the same sample
-                self.pub_spindle.publish(self._spd)
+                if self.spindle_source:
+                    self.pub_spindle.publish(self._spd)
                 self.pub_enc.publish(self._enc_bytes)  # the same sample, the same reading
                 self.resent += 1
                 self._sent_at = now
             return max(self._sent_at + rs - now, 0.0)
         ts = self.p["sample_time"] / self.p["rate_factor"]
         while now >= self._t0 + (self.plant.k + 1) * ts:
-            if self._got_command_for != self.k:
-                self.missing_commands += 1       # hold the last command
-            self.plant.apply(self.u_last)
+            if self._local is not None:
+                # composed, latches served late after a stall: the DAC holds what it had at the latch's host time
+                latch = self._t0 + (self.plant.k + 1) * ts
+                if self._cmd_at <= latch:
+                    self._u_dac = self.u_last
+                if self._got_command_for != self.k or self._cmd_at > latch:
+                    self.missing_commands += 1
+                self.plant.apply(self._u_dac)
+            else:
+                if self._got_command_for != self.k:
+                    self.missing_commands += 1       # hold the last command
+                self.plant.apply(self.u_last)
             if self.max_samples and self.plant.k >= self.max_samples:
                 self.stopped = True
                 return None
             self.publish_sample()
         return self._t0 + (self.plant.k + 1) * ts - now
 
+    def _on_machine_spindle(self, _msg: JointState) -> None:
+        self.machine_spindle_seen += 1
+
     def start(self) -> None:
+        if self.sub_machine_spindle is not None:       # only needed to start: the readers of this axis have it
+            self.destroy_subscription(self.sub_machine_spindle)
+            self.sub_machine_spindle = None
         self.started = True
         self._wall_start = time.monotonic()
         self._t0 = self._wall_start
@@ -268,6 +407,42 @@ class SimulatorNode(Node):
     @property
     def done(self) -> bool:
         return self.stopped
+
+    # -- the drive seam (fts_control.ros.drive): direct hand-over in one process --------------------
+    def connect_local(self, on_spindle, on_encoder, after, set_latched) -> None:
+        """Deliver each sample by call (:class:`fts_control.ros.drive.SimulatedDrive`): the controller's
+        ``on_encoder`` first (its command comes back through :meth:`on_command` within the call), then the
+        topics are published, then ``after`` (a composed supervisor).  The host time of each latch goes to
+        ``set_latched`` first."""
+        self._local = (list(on_spindle), on_encoder, list(after), set_latched)
+
+    def _publish_local(self) -> None:
+        on_spindle, on_encoder, after, set_latched = self._local
+        plant = self.plant
+        k = plant.k
+        self.k = k
+        t_ns = k * self.ts_ns
+        set_latched(self._t0 + k * self.p["sample_time"] / self.p["rate_factor"])
+        phase = k % self.spindle_div == 0 and self.spindle_source
+        if phase:
+            sp = plant.spindle
+            m = self._spd
+            stamps.set_stamp(m.header.stamp, t_ns)
+            m.position[0] = sp.theta
+            m.velocity[0] = sp.omega
+            for sink in on_spindle:
+                sink(m)
+        raw = self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
+        on_encoder(raw)                      # -> controller -> on_command: the deadline's part ends here
+        if phase:
+            self.pub_spindle.publish(self._spd)
+        self.pub_enc.publish(raw)
+        self._sent_at = time.monotonic()
+        for sink in after:
+            sink(raw)
+        if k % self.clock_div == 0:
+            stamps.set_stamp(self._clk.clock, t_ns)
+            self.pub_clock.publish(self._clk)
 
     def hot(self) -> list:
         """Subscriptions taken inline, every sample (the acknowledgements release a held sample)."""
@@ -286,6 +461,10 @@ class SimulatorNode(Node):
         if self.ackers_lost:
             level = DiagnosticStatus.WARN
             msg += f", {self.ackers_lost} acknowledgers lost"
+        if self.ackers_timed_out or self.progress_rejected:
+            level = DiagnosticStatus.WARN
+            msg += (f", {self.ackers_timed_out} acknowledgers timed out, {self.progress_rejected} progress "
+                    "messages of no acknowledger dropped")
         if not self.lockstep and (self.missing_commands or self.late_commands):
             level = DiagnosticStatus.WARN
             msg += f", {self.missing_commands} missing / {self.late_commands} late commands"
@@ -295,7 +474,9 @@ class SimulatorNode(Node):
                   "stale_commands": self.stale_commands, "resent_samples": self.resent,
                   "ack_window": self.ack_window, "acknowledgers": ",".join(sorted(self.acked)),
                   "slowest_acknowledged": self._min_acked, "credit_waits": self.credit_waits,
-                  "credit_wait_s": f"{self.credit_wait_s:.3f}", "acknowledgers_lost": self.ackers_lost}
+                  "credit_wait_s": f"{self.credit_wait_s:.3f}", "acknowledgers_lost": self.ackers_lost,
+                  "acknowledgers_timed_out": self.ackers_timed_out, "rejected.progress": self.progress_rejected,
+                  "progress_source_check": "gid" if self._ack_taker.available else self._ack_taker.reason}
         return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}", message=msg,
                                 hardware_id="fts_sim",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
@@ -331,7 +512,17 @@ def peers_ready(node: SimulatorNode, others: int = 0) -> bool:
     and the ready acknowledgers.  ``others``: subscribers of the cell in this process (composed)."""
     extra = node.p["extra_subscribers"]
     n = node.p["expect_subscribers"] + extra
-    if node.pub_enc.get_subscription_count() < n or node.pub_spindle.get_subscription_count() < n:
+    if node.ack_window:
+        node.take_progress()                 # the ready (-1) acknowledgers: the inline loop takes them from the start
+    if node.pub_enc.get_subscription_count() < n:
+        return False
+    if node.spindle_source:
+        if node.pub_spindle.get_subscription_count() < (node.p["spindle.readers"] or n):
+            return False
+    elif node.machine_spindle_seen < 3:
+        # the machine's phase stream has not begun yet; three messages: this axis's readers know the stream's
+        # period (the time the next one is due) before this axis's first sample, so they wait for a due
+        # message even when this axis runs ahead of the spindle source
         return False
     if extra:
         # a recorder records the controller's topics too: it must be there before the first command

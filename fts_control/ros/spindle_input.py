@@ -55,12 +55,13 @@ class SpindleInput:
             return
         if now < newest:                # the stream started again (a restarted simulator): so does this
             self._decided_ns = self._used_ns = -1
-            self.period_ns, self._due_ns = 0, -1
+            self.period_ns, self._due_ns = tr.period_ns, -1
             return
         if self._used_ns < t <= self._decided_ns:
             self.late += 1              # it covered a sample already decided from an older message
-        if newest >= 0 and now == t:
-            self.period_ns = t - newest
+        # the tracker's period: a message it did not take (a peer's, off the grid or the angle) changes nothing
+        self.period_ns = tr.period_ns
+        if newest >= 0 and now == t and self.period_ns > 0:
             self._due_ns = t + self.period_ns
         else:
             self._due_ns = -1           # one message: the period is not known yet, drain every sample
@@ -108,6 +109,11 @@ class SpindleInput:
             if left <= 0.0:
                 self.timeouts += 1
                 return
+            if tr.newest_ns >= 0 and self.sub.get_publisher_count() == 0:
+                # the phase source has left (two axes on one spindle: the other axis's drive ended its
+                # run): no message will come, extrapolate at once instead of holding this cell
+                self.timeouts += 1
+                return
             wait_one(self.sub, self.context, min(left, 0.01))
             self._drain()
 
@@ -128,4 +134,5 @@ class SpindleInput:
     def summary(self) -> dict:
         """Key values for /diagnostics."""
         return {"phase_period_ms": f"{self.period_ns * 1e-6:.3f}", "phase_age_max_ms": f"{self.age_max_s * 1e3:.3f}",
-                "phase_late": self.late, "phase_waits": self.waited, "phase_wait_timeouts": self.timeouts}
+                "phase_late": self.late, "phase_waits": self.waited, "phase_wait_timeouts": self.timeouts,
+                "phase_rejected_inconsistent": self.tracker.rejected_inconsistent}

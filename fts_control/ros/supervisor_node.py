@@ -48,6 +48,7 @@ from ..core import reference
 from ..core.guard import StampFilter
 from ..core.metrics import ErrorAccumulator, IterationMetrics, header, row
 from . import parameters, path_worker, process, qos, spindle_input, stamps
+from .realtime_timing import TIMING_HEADER, TIMING_KEYS, format_timing
 from .wire import JointStateWire, decode
 
 PI = math.pi
@@ -57,8 +58,16 @@ METRIC_FIELDS = ["iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e
 
 class SupervisorNode(Node):
     def __init__(self, name: str = "supervisor", namespace: str = "", print_table: bool = True,
-                 controller_name: str = "controller", simulator_name: str = "simulator", **kw: Any) -> None:
+                 controller_name: str = "controller", simulator_name: str = "simulator",
+                 timing_columns: bool = False, **kw: Any) -> None:
         super().__init__(name, namespace=namespace, **kw)
+        # issue 12: the controller's per-iteration timing (late, missing, latency percentiles) in the table:
+        # composed, ``timing_source(n)`` gives it; otherwise it comes on the controller's /diagnostics
+        self.timing_columns = timing_columns
+        self.timing_source: Any = None
+        self.timing: dict[int, dict] = {}
+        self.defer: Any = None        # composed real-time loop: the end of an iteration runs off the hot path
+        self._printed = 0
         self.p = parameters.declare_parameters(self, P.roles("supervisor"))
         self.path = reference.build(self.p)
         self.print_table = print_table
@@ -73,7 +82,8 @@ class SupervisorNode(Node):
         self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"],
                                                   wait=self.p["lockstep.phase_wait"])
         # one message stamped far off must not become the stream's phase or sample count (safety.stamp_*)
-        self.spindle.tracker.set_plausibility(self.spindle.max_ns, self.p["safety.stamp_follow"])
+        self.spindle.tracker.set_plausibility(self.spindle.max_ns, self.p["safety.stamp_follow"],
+                                              self.p["safety.phase_tolerance"])
         self.enc_stamps = StampFilter(int(round(self.p["safety.stamp_window"] * 1e9)), self.p["safety.stamp_follow"])
         # lockstep credit: the last sample taken, acknowledged on `progress`
         self.pub_progress = self.create_publisher(JointState, "progress", qos.QOS_PROGRESS)
@@ -118,7 +128,8 @@ class SupervisorNode(Node):
         self.announce(0, 0, 0)        # arms the first boundary
         self.ack(-1)                  # ready (repeated until the first sample: see tick)
         if self.print_table:
-            print(header() + f" {'true e_max':>10} {'true e_rms':>10}", flush=True)
+            print(header() + f" {'true e_max':>10} {'true e_rms':>10}" + (TIMING_HEADER if timing_columns else ""),
+                  flush=True)
 
     # -- per sample -------------------------------------------------------------------
     def hot(self) -> list:
@@ -184,7 +195,12 @@ class SupervisorNode(Node):
         if k - self._acked_k >= self.ack_every:
             self.ack(k)
         if theta < self._theta_prev - PI:
-            self.end_iteration(t_ns)
+            if self.defer is not None:       # composed real time: metrics, table and announcement off the hot path
+                acc, acc_true = self.acc, self.acc_true
+                self.acc, self.acc_true = ErrorAccumulator(), ErrorAccumulator()
+                self.defer(lambda: self.end_iteration(t_ns, acc, acc_true))
+            else:
+                self.end_iteration(t_ns)
             if self.finished:
                 return
         self._theta_prev = theta
@@ -217,13 +233,17 @@ class SupervisorNode(Node):
         b.position[2] = 1.0 if self.learn else 0.0
         self.pub_boundary.publish(b)
 
-    def end_iteration(self, t_ns: int) -> None:
+    def end_iteration(self, t_ns: int, acc: ErrorAccumulator | None = None,
+                      acc_true: ErrorAccumulator | None = None) -> None:
+        """Close iteration n (its accumulators: ``acc``/``acc_true`` when handed over by the hot path)."""
+        acc = self.acc if acc is None else acc
+        acc_true = self.acc_true if acc_true is None else acc_true
         n = self.iteration
         peak = self.path.peak
-        m = self.acc.result(n, peak)
-        mt = self.acc_true.result(n, peak) if self.acc_true.n else None
-        self.acc.reset()
-        self.acc_true.reset()
+        m = acc.result(n, peak)
+        mt = acc_true.result(n, peak) if acc_true.n else None
+        acc.reset()
+        acc_true.reset()
         self.results.append((m, mt))
         self.revolution += 1
         self.iteration += 1
@@ -253,6 +273,12 @@ class SupervisorNode(Node):
             mm.position[i] = v
         self.pub_metrics.publish(mm)
         line = row(m) + (f" {mt.e_max_nm:>10.2f} {mt.e_rms_nm:>10.2f}" if mt else "")
+        if self.timing_columns:
+            t = self.timing_source(n) if self.timing_source is not None else self.timing.get(n)
+            if t:
+                self.timing[n] = t
+            line += ("" if mt else f" {'':>10} {'':>10}") + format_timing(t)
+        self._printed = n
         notes = self._iteration_notes(n)
         if self.print_table:
             print(line, flush=True)     # the table is the console's one line per iteration
@@ -292,6 +318,7 @@ class SupervisorNode(Node):
             if st.name != self._controller_fqn:
                 continue
             values = {kv.key: kv.value for kv in st.values}
+            self._take_timing(values)
             try:
                 skipped = int(values.get("skipped_boundaries", "0"))
             except ValueError:
@@ -300,6 +327,25 @@ class SupervisorNode(Node):
                 self._notes.append(f"controller: {skipped - self.controller_skipped} boundaries did not learn "
                                    f"(last: {values.get('last_skip', '?')})")
                 self.controller_skipped = skipped
+
+    def _take_timing(self, values: dict) -> None:
+        """The controller's figures of its last iteration (``timing.*`` on its /diagnostics)."""
+        if "timing.iteration" not in values:
+            return
+        try:
+            t = {k: float(values[f"timing.{k}"]) for k in TIMING_KEYS}
+        except (KeyError, ValueError):
+            return
+        n = int(t["iteration"])
+        for k in ("iteration", "samples", "late", "missing"):
+            t[k] = int(t[k])
+        if n in self.timing:
+            return
+        self.timing[n] = t
+        if n <= self._printed and self.print_table:    # its row is out already (separate processes): a line under it
+            print(f"   ~ iteration {n} timing: {t['late']} late, {t['missing']} missing commands, latency p50 "
+                  f"{t['p50_us']:.0f} us, p99 {t['p99_us']:.0f}, p99.9 {t['p999_us']:.0f}, max {t['max_us']:.0f}",
+                  flush=True)
 
     def _converged(self) -> bool:
         tol, w = self.p["convergence_rms_nm"], self.p["convergence_window"]

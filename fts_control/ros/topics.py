@@ -2,10 +2,13 @@
 report all read this table, and the README's topic table is generated from it
 (``python -m fts_control.ros.topics`` prints it; ``test/unit/test_topics.py`` checks the README).
 
-Names are relative (they live in the cell's namespace, e.g. ``/fts_x/encoder``) except ``/clock``
-and ``/diagnostics``.  Every ``header.stamp`` is the sample time t_k = k * sample_time (sim time;
-``/clock`` carries it too).  SI units in every field.  Imports no rclpy: the QoS is named here
-(a profile of :mod:`fts_control.ros.qos`), not built.
+Names are relative (they live in the cell's namespace, e.g. ``/fts_x/encoder``) except
+``/diagnostics`` (machine-wide, as diagnostic aggregators expect; each status is named by its node's
+fully qualified name, so two cells' statuses stay apart).  ``clock`` is relative too: each cell has its
+own sim time (``/clock`` without a namespace, ``/fts_x/clock`` in one), because two cells in lockstep run
+their samples at their own pace and one ``/clock`` with two publishers would interleave two times.  Every
+``header.stamp`` is the sample time t_k = k * sample_time (sim time; ``clock`` carries it too).  SI units
+in every field.  Imports no rclpy: the QoS is named here (a profile of :mod:`fts_control.ros.qos`), not built.
 """
 from __future__ import annotations
 
@@ -70,7 +73,9 @@ TOPICS: tuple[Topic, ...] = (
           "YAML: the tool path in use and the revolution it started", recorded=False),
     Topic("/diagnostics", DIAGNOSTIC_ARRAY, "QOS_DIAG", "every node", "1 Hz + on events",
           "one status per node (level, message, key values)"),
-    Topic("/clock", CLOCK, "QOS_CLOCK", "simulator", "1 kHz (every `clock_divider` samples)", "sim time"),
+    Topic("clock", CLOCK, "QOS_CLOCK", "simulator", "1 kHz (every `clock_divider` samples)",
+          "sim time of this cell (`/clock` without a namespace); a `use_sim_time` node of the cell remaps "
+          "`-r /clock:=clock`"),
 )
 
 #: each profile of :mod:`fts_control.ros.qos` in words (``test/unit/test_topics.py`` checks they agree)
@@ -100,7 +105,7 @@ def lengths(topic: str) -> tuple[int, int, int]:
 
 
 def topic_name(namespace: str, topic: str) -> str:
-    """Absolute topic name: relative contract names go under ``namespace``; /clock, /diagnostics stay."""
+    """Absolute topic name: relative contract names go under ``namespace``; /diagnostics stays."""
     if topic.startswith("/"):
         return topic
     ns = namespace.strip("/")

@@ -56,7 +56,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 import yaml
@@ -186,7 +186,19 @@ class Measurement:
         return np.array([p.response for p in self.points])
 
 
-def measure_response(plant: "FtsPlant", cfg: SweepConfig = SweepConfig(),
+class Drive(Protocol):
+    """What :func:`measure_response` drives: the offline :class:`FtsPlant`, or a drive behind its ROS topics
+    (:class:`fts_control.ros.identify_node.RosDrive`)."""
+
+    ts: float
+    dac_range: float
+
+    def measure(self) -> float: ...          # encoder reading of sample k (m)
+    def dac(self, u: float) -> float: ...    # the voltage the DAC puts out for u (V)
+    def apply(self, u: float) -> None: ...   # command for sample k; the drive moves to k+1
+
+
+def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig(),
                      on_point: Callable[[int, FrequencyPoint], None] | None = None) -> Measurement:
     """Drive ``plant`` open loop with the stepped sines of ``cfg`` (§5.2) and return y/u per frequency.
 
@@ -477,7 +489,8 @@ def identify_offline(p: Mapping[str, Any], cfg: SweepConfig = SweepConfig(), *,
     return meas, fit
 
 
-def write_model_yaml(path: str | Path, fit: Fit, meas: Measurement | None = None, source: str = "") -> Path:
+def write_model_yaml(path: str | Path, fit: Fit, meas: Measurement | None = None, source: str = "",
+                     resonances: Sequence[Resonance] | None = None) -> Path:
     """ROS 2 parameter file ``/**: {ros__parameters: {model: {a1, a2, b}}}`` with a comment header."""
     path = Path(path)
     now = _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
@@ -502,6 +515,16 @@ def write_model_yaml(path: str | Path, fit: Fit, meas: Measurement | None = None
     ]
     body = {"/**": {"ros__parameters": {"model": {"a1": float(fit.a1), "a2": float(fit.a2),
                                                    "b": float(fit.b)}}}}
+    if resonances is not None:
+        # issue 13: the controller derives delay compensation, preview, notches, gain bound and learning filter
+        v = commissioning_values(fit, resonances)
+        lines.append("# ident.*: measured delay and the resonances above the fit (core/commissioning.py derives "
+                     "delay_comp_samples, preview_samples, notch.*, the gain bound and the learning filter)")
+        lines += [f"#   resonance {r.freq_hz:.1f} Hz, zeta {r.zeta:.4f}, |measured/fit| {r.peak:.1f}"
+                  for r in resonances]
+        body["/**"]["ros__parameters"]["ident"] = {"delay_samples": v["ident.delay_samples"],
+                                                   "resonance_hz": v["ident.resonance_hz"],
+                                                   "resonance_zeta": v["ident.resonance_zeta"]}
     path.write_text("\n".join(lines) + "\n" + yaml.safe_dump(body, default_flow_style=False, sort_keys=False))
     return path
 
@@ -546,6 +569,122 @@ def bode_plot(path: str | Path, meas: Measurement, fit: Fit | None = None, title
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# ---------------------------------------------------------------------------
+# resonances above the fit and the commissioning file (issue 13)
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class HighBandSweep(SweepConfig):
+    """Stepped sines above the fitted band, up to just below Nyquist, to find the unmodelled modes.
+
+    Larger amplitude (the response falls as 1/f^2 up there) and short windows (a mode of
+    zeta 0.01 at 2 kHz settles in 1/(zeta w) = 8 ms).
+    """
+
+    f_min_hz: float = 800.0
+    f_max_hz: float = 4900.0
+    points: int = 60
+    amplitude_v: float = 0.2
+    settle_s: float = 0.04
+    min_periods: int = 20
+    min_measure_s: float = 0.02
+    max_measure_s: float = 0.1
+
+    def plan(self, freq_hz: float, sample_time: float) -> tuple[int, int, float]:
+        """As :meth:`SweepConfig.plan`, but up to Nyquist (at least 2.05 samples a period, not 4)."""
+        periods = max(self.min_periods, math.ceil(self.min_measure_s * freq_hz - 1e-9))
+        samples = max(math.ceil(2.05 * periods), round(periods / (freq_hz * sample_time)))
+        return periods, samples, periods / (samples * sample_time)
+
+    def check(self, sample_time: float, dac_range: float | None = None) -> None:
+        if not (0.0 < self.f_min_hz < self.f_max_hz < 0.5 / sample_time):
+            raise ValueError(f"high band {self.f_min_hz}-{self.f_max_hz} Hz must lie below Nyquist "
+                             f"({0.5 / sample_time:g} Hz)")
+        if dac_range is not None and abs(self.offset_v) + self.amplitude_v > dac_range:
+            raise ValueError(f"amplitude {self.amplitude_v} V exceeds the DAC range +-{dac_range} V")
+
+
+#: a point counts as part of a resonance when |measured / fit| exceeds this (about 3.5 dB)
+RESONANCE_RATIO = 1.5
+#: the commissioning sweep: from 2 Hz (the DC gain is flat there; 0.1 Hz costs 10 s a period) to 1 kHz
+COMMISSION_SWEEP = SweepConfig(f_min_hz=2.0, f_max_hz=1000.0, points=30, settle_s=0.15, max_measure_s=0.5)
+
+
+@dataclass(frozen=True)
+class Resonance:
+    """A mode above the second-order fit, as the sampled loop sees it (aliased below Nyquist)."""
+
+    freq_hz: float
+    zeta: float
+    peak: float          # |measured / fit| at the peak
+
+
+def _fit_mode(freq_hz: np.ndarray, ratio: np.ndarray) -> tuple[float, float]:
+    """f0, zeta of w0^2 / (s^2 + 2 zeta w0 s + w0^2) fitted to the ratio near its peak (Levy / SK)."""
+    w = TWO_PI * freq_hz
+    a1, a2, _ = _levy_sk(w, ratio, 20)
+    if not (a1 > 0.0 and a2 > 0.0):
+        i = int(np.argmax(np.abs(ratio)))
+        return float(freq_hz[i]), float(1.0 / (2.0 * abs(ratio[i])))
+    return math.sqrt(a1) / TWO_PI, a2 / (2.0 * math.sqrt(a1))
+
+
+def find_resonances(plant: "FtsPlant | Drive", fit: Fit, cfg: HighBandSweep = HighBandSweep(),
+                    max_modes: int = 3) -> tuple[list[Resonance], Measurement]:
+    """Measure above the fitted band and return the resonances where |measured / fit| > RESONANCE_RATIO.
+
+    Each peak of the coarse sweep is measured again on 25 points within +-8 % and fitted by a
+    unit-DC second-order mode (its frequency and damping as the sampled loop sees them).
+    """
+    meas = measure_response(plant, cfg)
+    f, h = meas.freq_hz, meas.response
+    ratio = h / fit.response(f)
+    mag = np.abs(ratio)
+    found: list[Resonance] = []
+    peaks = [i for i in range(len(f)) if mag[i] > RESONANCE_RATIO and mag[i] >= mag[max(i - 1, 0)]
+             and mag[i] >= mag[min(i + 1, len(f) - 1)]]
+    peaks.sort(key=lambda i: -mag[i])
+    for i in peaks[:max_modes]:
+        f0 = float(f[i])
+        lo, hi = f0 * 0.92, min(f0 * 1.08, 0.49 / plant.ts)
+        fine = measure_response(plant, HighBandSweep(f_min_hz=lo, f_max_hz=hi, points=25,
+                                                     amplitude_v=cfg.amplitude_v, settle_s=2 * cfg.settle_s,
+                                                     min_periods=cfg.min_periods, min_measure_s=2 * cfg.min_measure_s,
+                                                     max_measure_s=cfg.max_measure_s))
+        fr = fine.response / fit.response(fine.freq_hz)
+        sel = np.abs(fr) >= 0.5 * np.abs(fr).max()
+        if sel.sum() < 4:
+            sel = np.ones_like(sel)
+        fm, zm = _fit_mode(fine.freq_hz[sel], fr[sel])
+        if not (lo * 0.9 <= fm <= hi * 1.1) or not (0.0 < zm < 0.5):
+            k = int(np.argmax(np.abs(fr)))
+            fm, zm = float(fine.freq_hz[k]), float(1.0 / (2.0 * abs(fr[k])))
+        if all(abs(fm - r.freq_hz) > 0.05 * fm for r in found):
+            found.append(Resonance(fm, zm, float(np.abs(fr).max())))
+    found.sort(key=lambda r: r.freq_hz)
+    return found, meas
+
+
+def commissioning_values(fit: Fit, resonances: Sequence[Resonance]) -> dict[str, Any]:
+    """The parameters an identification hands to the controller (core/commissioning.py derives the rest)."""
+    return {"model.a1": float(fit.a1), "model.a2": float(fit.a2), "model.b": float(fit.b),
+            "ident.delay_samples": round(float(fit.delay_samples), 3),
+            "ident.resonance_hz": [round(r.freq_hz, 1) for r in resonances] or [0.0],
+            "ident.resonance_zeta": [round(r.zeta, 4) for r in resonances] or [0.0]}
+
+
+def commission_offline(p: Mapping[str, Any], low: SweepConfig = COMMISSION_SWEEP,
+                       high: HighBandSweep = HighBandSweep()) -> tuple[dict[str, Any], Fit, list[Resonance]]:
+    """Identify the simulated rig of ``p`` (disturbances off, IDENTIFICATION_OVERRIDES) and return the file's values."""
+    from fts_sim.plant import FtsPlant  # noqa: WPS433 - the plant is the simulator's
+
+    q = {**p, **IDENTIFICATION_OVERRIDES}
+    plant = FtsPlant(q)
+    meas = measure_response(plant, low)
+    fit = fit_second_order(meas.freq_hz, meas.response, meas.sample_time)
+    res, _ = find_resonances(plant, fit, high)
+    return commissioning_values(fit, res), fit, res
 
 
 # ---------------------------------------------------------------------------
@@ -616,7 +755,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--band", type=float, default=1.5, help="fit points up to this times the resonance (1.5)")
     ap.add_argument("--max-residual", type=float, default=0.05,
                     help="refuse a fit whose rms relative complex residual exceeds this (default 0.05)")
-    ap.add_argument("--output", metavar="FILE", help="write the model as a ROS 2 parameter file (YAML)")
+    ap.add_argument("--output", metavar="FILE", help="write the model as a ROS 2 parameter file (YAML): model.*, "
+                    "and ident.* (the measured delay and the resonances) from which the controller derives its "
+                    "delay compensation, preview, notches, gain bound and learning filter (core/commissioning.py)")
+    ap.add_argument("--no-resonances", action="store_true",
+                    help="skip the sweep above the fitted band up to Nyquist that finds the resonances")
     ap.add_argument("--plot", metavar="FILE", help="write a Bode plot of measurement vs fit (PNG)")
     a = ap.parse_args(argv)
     if not a.offline:
@@ -666,8 +809,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: --settle {cfg.settle_s:g} s is shorter than 6 decay times 2/a2 = {12.0 / fit.a2:.3g} s "
               f"of the identified resonance; the switching transient may bias the points near it",
               file=sys.stderr)
+    resonances: list[Resonance] | None = None
+    if not a.no_resonances:      # issue 13: the modes above the fit, for the controller's notches and gain bound
+        resonances, _ = find_resonances(FtsPlant(p), fit)
+        print("resonances above the fit: " + (", ".join(f"{r.freq_hz:.1f} Hz (zeta {r.zeta:.4f}, x{r.peak:.1f})"
+                                                        for r in resonances) or "none"))
     if a.output:
-        write_model_yaml(a.output, fit, meas, source=f"offline simulated plant, scenario {p['scenario']}")
+        write_model_yaml(a.output, fit, meas, source=f"offline simulated plant, scenario {p['scenario']}",
+                         resonances=resonances)
         print(f"model written to {a.output}")
     if a.plot:
         bode_plot(a.plot, meas, fit)
@@ -675,6 +824,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"({elapsed:.2f} s, {meas.total_samples} samples)")
     result = {**fit.as_dict(), "scenario": p["scenario"], "elapsed_s": elapsed, "samples": meas.total_samples,
               "true": {"a1": true.a1, "a2": true.a2, "b": true.b}, "error_pct": err}
+    if resonances is not None:
+        result["resonances"] = [{"freq_hz": r.freq_hz, "zeta": r.zeta, "peak": r.peak} for r in resonances]
     print(json.dumps(result))
     return 0
 

@@ -93,7 +93,7 @@ class BagRecorder:
         hot = ("encoder", "command", "spindle", "controller_state")
         self._tpl = {topic: JointStateWire(NAMES[topic], *lengths(topic)) for topic in hot}
         self._write = self.writer.write
-        self._c = [self.conn.get(x) for x in hot + ("/clock",)]
+        self._c = [self.conn.get(x) for x in hot + ("clock",)]
         self._p = [self._tpl[x].pack for x in hot] + [lambda t_ns, _values: _clock(t_ns)]
         self.samples = 0
         self.iteration = 0

@@ -64,7 +64,7 @@ CONSEQUENCE = {
     "iteration_boundary": "iterations are split at the spindle's theta wraps; "
                           "numbers count from the start of the recording",
     "metrics": "no supervisor metrics to compare with",
-    "/clock": "not needed by the report",
+    "clock": "not needed by the report",
     "/diagnostics": "not needed by the report",
 }
 #: Topics whose absence degrades the report (exit code 1); the others are optional.
@@ -87,7 +87,7 @@ class BagData:
     path: Path
     storage: str
     namespace: str
-    topics: dict[str, Topic]        # by contract name ('encoder', ..., '/clock')
+    topics: dict[str, Topic]        # by contract name ('encoder', ..., 'clock')
     counts: dict[str, int]          # message count of every contract topic found with its type
     custom: dict[str, str]
     problems: list[str] = field(default_factory=list)

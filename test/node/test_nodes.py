@@ -178,7 +178,8 @@ def test_simulator_never_runs_more_than_the_window_ahead_of_an_acknowledger(env)
     """The lockstep credit: a slow acknowledger on `progress` holds the cell; its acknowledgement releases it."""
     window = 50
     proc = start("fts_control.ros.simulator_node", ["--ros-args", "--params-file", scenario(), "-p",
-                                                   "expect_subscribers:=1", "-p", f"lockstep.ack_window:={window}"],
+                                                   "expect_subscribers:=1", "-p", f"lockstep.ack_window:={window}",
+                                                   "-p", "lockstep.acknowledger_nodes:=probe"],   # the probe acks
                  env)
     probe = Probe(env)
     try:

@@ -479,3 +479,143 @@ def test_the_tool_path_callback_does_not_parse(env, monkeypatch):
         ex.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+# -- the lockstep credit: a peer's progress message holds nothing ---------------------------------------------
+class Acker:
+    """The probe as the controller (every sample answered at once) and as an acknowledger (/probe@test) of a
+    lockstep simulator; ``peer``: a second node in the same process, whose publishers have other GIDs."""
+
+    WINDOW = 50
+
+    def __init__(self, env, *params):
+        import rclpy
+        args = ["--ros-args", "--params-file", scenario(), "-p", "expect_subscribers:=1",
+                "-p", f"lockstep.ack_window:={self.WINDOW}", "-p", "lockstep.acknowledger_nodes:=probe"]
+        for p in params:
+            args += ["-p", p]
+        self.proc = start("fts_control.ros.simulator_node", args, env)
+        self.probe = p = Probe(env)
+        self.enc, self.diag, self.acking = [-1], [], True
+        self.pub_c = p.node.create_publisher(JointState, "command", qos.QOS_SAMPLES)
+        self.pub_p = p.node.create_publisher(JointState, "progress", qos.QOS_PROGRESS)
+        p.node.create_subscription(JointState, "encoder", self._answer, qos.QOS_SAMPLES)
+        p.node.create_subscription(JointState, "spindle", lambda m: None, qos.QOS_PHASE)
+        p.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: self.diag.extend(
+            (st.level, st.message, {kv.key: kv.value for kv in st.values})
+            for st in m.status if st.name == "/simulator"), qos.QOS_DIAG)
+        self.peer = rclpy.create_node("peer", context=p.context)
+        p.executor.add_node(self.peer)
+        self.peer_p = self.peer.create_publisher(JointState, "progress", qos.QOS_PROGRESS)
+
+    def _answer(self, m):
+        k = stamps.stamp_ns(m.header.stamp) // TS_NS
+        c = JointState(name=["fts_piezo"], position=[0.0], effort=[0.1])
+        c.header.stamp = m.header.stamp
+        self.pub_c.publish(c)
+        if k > self.enc[-1] and self.acking and k % 10 == 0:
+            self.ack(k)
+        self.enc.append(k)
+
+    @staticmethod
+    def msg(who, k):
+        m = JointState(name=["taken"], position=[float(k)])
+        m.header.frame_id = who
+        return m
+
+    def ack(self, k):
+        self.pub_p.publish(self.msg("/probe@test", k))
+
+    def run(self, upto, timeout=60.0):
+        return self.probe.spin_until(lambda: max(self.enc) >= upto, timeout)
+
+    def start(self):
+        p = self.probe
+        assert p.spin_until(lambda: self.pub_p.get_subscription_count() >= 1
+                            and self.peer_p.get_subscription_count() >= 1, 30)
+        assert p.spin_until(lambda: (self.ack(-1) or True) and max(self.enc) >= 0, 30)   # ready: the run starts
+        assert self.run(300), max(self.enc)
+
+    def status(self, pred, timeout=30.0):
+        start_at = len(self.diag)
+        assert self.probe.spin_until(lambda: any(pred(*d) for d in self.diag[start_at:]), timeout), self.diag[-1:]
+        return next(d for d in self.diag[start_at:] if pred(*d))
+
+    def close(self):
+        self.peer.destroy_node()
+        self.probe.close()
+        return stop(self.proc)
+
+
+def test_a_peers_progress_message_holds_no_lockstep_cell(env):
+    """One progress message of a peer with a new frame_id (the fuzz campaign's fake acknowledger), or with the real
+    acknowledger's node name and another process (an impersonation): neither joins nor replaces; the cell runs on."""
+    a = Acker(env)
+    try:
+        a.start()
+        a.peer_p.publish(a.msg("fuzz_ack_probe", 0))                  # a stranger that would never advance
+        a.peer_p.publish(a.msg("/probe@999", 0))                      # "the probe, restarted": not its publisher
+        at = max(a.enc)
+        assert a.run(at + 20 * a.WINDOW), (at, max(a.enc))            # not held: far more than a window on
+        lvl, msg, v = a.status(lambda lvl, msg, v: int(v.get("rejected.progress", 0)) >= 2)
+        assert v["acknowledgers"] == "/probe@test" and v["rejected.progress"] == "2", v
+        assert v["acknowledgers_lost"] == "0" and v["progress_source_check"] == "gid", v
+        assert lvl == DiagnosticStatus.WARN and "progress messages of no acknowledger dropped" in msg
+    finally:
+        assert a.close() == [0], _out(a.proc)
+
+
+def test_an_acknowledger_that_never_advances_holds_the_cell_for_a_bounded_time(env):
+    """lockstep.ack_timeout: a real acknowledger that stops advancing holds the cell that long, then no more
+    (counted, WARN); when it acknowledges again it counts again."""
+    a = Acker(env, "lockstep.ack_timeout:=1.0")
+    try:
+        a.start()
+        a.acking = False                                              # hung: it takes samples, says nothing
+        at = max(a.enc)
+        assert a.run(at + 20 * a.WINDOW), (at, max(a.enc))            # held ~1 s, then released
+        lvl, msg, v = a.status(lambda lvl, msg, v: v.get("acknowledgers_timed_out") == "1")
+        assert lvl == DiagnosticStatus.WARN and "1 acknowledgers timed out" in msg, msg
+        assert v["acknowledgers_lost"] == "0" and v["rejected.progress"] == "0", v
+        a.acking = True                                               # it advances again: it counts again
+        lvl, msg, v = a.status(lambda lvl, msg, v: v.get("acknowledgers") == "/probe@test")
+    finally:
+        assert a.close() == [0], _out(a.proc)
+
+
+# -- the spindle phase: one peer's message moves neither the phase nor the period -----------------------------
+def test_one_spindle_message_ahead_slows_nothing_and_steers_nothing(env):
+    """The fuzz campaign's 'spindle ahead' (one message a few samples ahead, within max_extrapolation): the
+    controller took its period from it and then waited lockstep.wait for phase messages that a lockstep drive
+    sends only after the answer.  Here the drive is lockstep-like (each sample after the previous answer): no
+    wait times out, no message comes late, and every answer is on the reference of the drive's own phase."""
+    proc = start("fts_control.ros.controller_node", CTL + ["-p", "lockstep.wait:=1.0"], env)
+    d = Drive(env)
+    try:
+        peer = d.probe.node.create_publisher(JointState, "spindle", qos.QOS_PHASE)      # another GID
+        d.ready()
+        assert d.probe.spin_until(lambda: peer.get_subscription_count() >= 1, 30)
+        d.samples(300)
+        fakes = [spindle_msg(d.k + 5),                                # off the grid, the right angle there
+                 JointState(name=["spindle"], position=[1.0], velocity=[W])]  # off the grid, any angle (fuzz)
+        stamps.set_stamp(fakes[1].header.stamp, (d.k + 6) * TS_NS)
+        for m in fakes:
+            peer.publish(m)
+        d.samples(40, window=1)
+        wrong = spindle_msg(d.k)                                      # on the grid (the drive's next), 1 rad off
+        wrong.position[0] = (wrong.position[0] + 1.0) % (2 * math.pi)
+        peer.publish(wrong)
+        d.samples(40, window=1)
+        d.samples(100)
+        lvl, msg, v = d.status(lambda lvl, msg, v: int(v.get("samples", 0)) >= d.k)
+        assert _answered_stamps(d) == [k * TS_NS for k in range(d.k)]
+        off = [k for k, m in enumerate(d.cmds)
+               if abs(m.position[0] - 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi)))) > 1e-12]
+        assert v["phase_wait_timeouts"] == "0" and v["phase_late"] == "0" and not off, (v, off[:10])
+        assert v["samples_without_phase"] == "0" and v["state"] == "OK", v
+        assert float(v["phase_period_ms"]) == pytest.approx(PHASE_EVERY * TS_NS * 1e-6), v
+        assert v["phase_rejected_inconsistent"] == "3", v             # every y_d from the drive's phase
+        assert lvl == DiagnosticStatus.WARN and "3 phase messages off the stream dropped" in msg, msg
+    finally:
+        d.close()
+        assert stop(proc) == [0], _out(proc)

@@ -17,7 +17,7 @@ import pytest
 
 from fts_control.campaign import cases_inputs as inputs
 from fts_control.campaign import cases_lifecycle as lifecycle
-from fts_control.campaign.checks import FaultResult, warm_up
+from fts_control.campaign.checks import NOT_SILENT, FaultResult, warm_up
 from fts_control.campaign.harness import Harness
 from fts_control.campaign.monitor import classify_command, silent_runaways
 from fts_control.campaign.processes import WALL_WATCHDOG, Cell, isolated_env
@@ -193,24 +193,39 @@ def test_killed_controller_resumes_from_last_saved_iteration(persistent_cell):
     assert r.kept["file_checks"] > 10
 
 
-def test_dropped_samples_and_stopped_stream():
-    """Wall-clock watchdog (300 ms): samples lost while the DAC holds (stamp gap), and the stream stopping."""
-    c = Cell(isolated_env(), namespace=namespace("drops"), time_base="wall", resend_timeout=0.01,
+def test_dropped_samples(cell):
+    """Samples lost while the DAC holds: a stamp gap, judged in the stamp time base (no wall clock involved,
+    so no host stall can decide it): short (100 < 500 samples) survived, long (1000) latched."""
+    results = inputs.fault_dropped_samples(cell, short=100, long=1000)
+    assert_kept(results)
+    long = by_name(results, "dropped samples, long")
+    assert "missing" in long.kept.get("fault_reason", ""), long.kept
+    assert long.kept["learned_while_faulted"] == long.kept["learned_before"]     # learning frozen
+    for r in results:                                                            # every hold told apart
+        assert r.kept["holds_recognised"] == r.kept["holds_sent"] > 0, r.kept
+
+
+def test_stopped_stream_on_the_wall_clock():
+    """Wall-clock watchdog (300 ms): the stream stopping, short (survived) and long (latched, ramped).
+
+    A busy host stalls the lockstep cell now and then for longer than the watchdog; such a stall is a
+    correct "stale" alarm, told apart from the injected pause by the monitor's measure of how long the
+    controller really went without a sample (a fault that no stall explains still fails)."""
+    c = Cell(isolated_env(), namespace=namespace("stops"), time_base="wall", resend_timeout=0.01,
              watchdog_timeout=WALL_WATCHDOG)
     c.start()
     try:
         warm_up(c, 1)
-        results = inputs.fault_dropped_samples(c, short=100, long=5000) + inputs.fault_samples_stop(c)
+        results = inputs.fault_samples_stop(c)
     finally:
         c.close()
     assert_kept(results)
-    long = by_name(results, "dropped samples, long")
-    assert "missing" in long.kept.get("fault_reason", "") or "stale" in long.kept.get("fault_reason", ""), long.kept
-    assert long.kept["learned_while_faulted"] == long.kept["learned_before"]     # learning frozen
-    for r in results[:2]:                                                        # every hold told apart
-        assert r.kept["holds_recognised"] == r.kept["holds_sent"] > 0, r.kept
+    short = by_name(results, "samples stop, short")
+    assert short.kept["state"] == "OK" or len(short.kept["host_stall_alarms"]) == 3, short.kept
     stop = by_name(results, "samples stop, long")
+    assert "stale" in stop.kept.get("fault_reason", ""), stop.kept
     assert stop.kept["outputs_while_stopped"] > 0, stop.kept                     # ramped without samples
+    assert stop.kept["learned_while_faulted"] == stop.kept["learned_before"]     # learning frozen
 
 
 def test_bad_inputs_are_rejected_counted_and_not_learned(cell):
@@ -234,22 +249,62 @@ def test_stalled_and_killed_supervisor(cell):
 
 
 def test_silent_runaways_count_iterations_over_the_limit_while_the_status_was_ok():
-    ok, warn = {"_level": 0}, {"_level": 1}
-    diags = [(0.5, ok), (1.5, ok), (2.2, ok), (2.5, warn), (3.5, ok), (4.5, ok), (5.5, ok)]
+    ok, warn, error = {"_level": 0}, {"_level": 1}, {"_level": 2}
+    diags = [(0.5, ok), (1.5, ok), (2.2, ok), (2.5, error), (3.5, ok), (4.5, ok), (5.5, ok)]
     metrics = [(1.0, {"iteration": 1, "e_rms_nm": 2000.0, "e_rms_true_nm": 1900.0}),  # no status before: not judged
                (2.0, {"iteration": 2, "e_rms_nm": 10.0, "e_rms_true_nm": 1500.0}),    # true e_rms ran away, OK
-               (3.0, {"iteration": 3, "e_rms_nm": 5000.0, "e_rms_true_nm": 5000.0}),  # WARN during it (2.5)
-               (4.0, {"iteration": 4, "e_rms_nm": 5000.0, "e_rms_true_nm": math.nan}),  # WARN in effect at its start
+               (3.0, {"iteration": 3, "e_rms_nm": 5000.0, "e_rms_true_nm": 5000.0}),  # ERROR during it (2.5)
+               (4.0, {"iteration": 4, "e_rms_nm": 5000.0, "e_rms_true_nm": math.nan}),  # ERROR at its start
                (5.0, {"iteration": 5, "e_rms_nm": 1200.0, "e_rms_true_nm": math.nan}),  # ran away, OK
                (5.2, {"iteration": 6, "e_rms_nm": 3.0, "e_rms_true_nm": 3.0}),
                (6.0, {"iteration": 7, "e_rms_nm": 9000.0, "e_rms_true_nm": 9000.0})]  # no status after: not judged
     found = silent_runaways(metrics, diags, limit_nm=1000.0)
     assert [x["iteration"] for x in found] == [2, 5], found
+    # a WARN (bad inputs rejected, a late phase message) is no alarm of being off track: still silent
+    warned = [(t, warn if d is ok and t in (0.5, 1.5) else d) for t, d in diags]
+    assert [x["iteration"] for x in silent_runaways(metrics, warned, 1000.0)] == [2, 5]
+    # a status that says the output is off (inactive, at the safe voltage) claims no tracking: not silent
+    off = [(t, {**d, "output_on": "False"} if t == 4.5 else d) for t, d in diags]
+    assert [x["iteration"] for x in silent_runaways(metrics, off, 1000.0)] == [2]
+    # an iteration whose stamps hold a loop the relay opened itself (samples dropped, held output) is the
+    # injection's error, not a runaway: iteration 5 spans stamps (4e9, 5e9]
+    stamped = [(t, {**m, "_stamp_ns": int(m["iteration"]) * 1_000_000_000}) for t, m in metrics]
+    assert [x["iteration"] for x in silent_runaways(stamped, diags, 1000.0, [[4_500_000_000, 4_501_000_000]])] == [2]
+    assert [x["iteration"] for x in silent_runaways(stamped, diags, 1000.0, [[5_000_000_001, 5_100_000_000]])] \
+        == [2, 5]
 
 
 def test_silent_runaways_are_measured_on_a_running_cell(cell):
-    """On a healthy cell every judged iteration had OK statuses: with a limit below any error, all count."""
+    """On a healthy cell no judged iteration had an ERROR status: with a limit below any error, all count."""
     h = cell.h
     assert h.run_until(lambda: len(h.mon.silent_runaways(limit_nm=-1.0)) >= 1, h.revs(4))
     assert all(math.isfinite(x["e_rms_nm"]) for x in h.mon.silent_runaways(limit_nm=-1.0))
     assert h.mon.silent_runaways() == []              # nothing near 1 um once warmed up
+
+
+# -- the events of issue 9, judged by the measured tracking ---------------------------------------------------
+def test_gaps_at_a_peak_and_live_gains_never_leave_it_silently_off_track(cell):
+    """Open-loop gaps of 60-120 samples from near a peak, a live u_max 0 (refused: a safety limit is not live)
+    and a live smc.k_n 1e5 and back: each survived or alarmed, tracking back within 2 iterations, and no
+    iteration off track while /diagnostics said no fault."""
+    results = (inputs.fault_gap_at_peak(cell) + inputs.fault_live_change(cell, "u_max", 0.0, cell.params["u_max"])
+               + inputs.fault_live_change(cell, "smc.k_n", 1e5, cell.params["smc.k_n"]))
+    assert_kept(results)
+    for r in results:
+        assert r.checks[NOT_SILENT] and r.kept["silent_runaways"] == 0, r.kept
+    gaps, umax, kn = results
+    assert gaps.kept["holds_recognised"] == gaps.kept["holds_sent"] == 60 + 90 + 120, gaps.kept
+    assert not umax.kept["accepted"] and "not live" in umax.kept["outcome"], umax.kept
+    if kn.kept["faults"]:                                 # alarmed: by its own cause
+        assert any(a in kn.kept["fault_reason"] for a in inputs.ALARMS), kn.kept
+
+
+def test_reactivation_and_reset_while_the_spindle_stands(cell):
+    """Lifecycle deactivate / activate: tracks again, no latched stale fault, every status honest; then
+    reset_fault while the spindle stands is refused naming it, and accepted once it runs."""
+    results = lifecycle.fault_deactivate_activate(cell) + lifecycle.fault_reset_while_spindle_stopped(cell)
+    assert_kept(results)
+    life, stopped = results
+    assert life.kept["statuses"] > 0 and life.kept["learned_after"] > life.kept["learned_before"], life.kept
+    assert "spindle" in stopped.kept["refusal"] and "refused" in stopped.kept["refusal"], stopped.kept
+    assert "spindle stopped" in stopped.kept["fault_reason"], stopped.kept

@@ -97,7 +97,8 @@ def test_each_node_validates_its_own_and_the_shared_parameters_only():
                                 "reference.harmonic_orders", "reference.harmonic_amplitudes",
                                 "reference.harmonic_phases", "reference.table_file", "reference.stroke",
                                 "model.a1", "model.a2", "model.b", "u_min", "u_max", "max_extrapolation",
-                                "reference.table_dirs", "safety.stamp_window", "safety.stamp_follow"}
+                                "reference.table_dirs", "safety.stamp_window", "safety.stamp_follow",
+                                "safety.phase_tolerance"}
     assert {"spindle.rpm"} <= ctl & sim & sup
     for node in P.NODES:                                    # what the ROS bridge declares, by label
         assert {s.name for s in P.SPECS if s.node in P.roles(node)} == P.node_names(node)

@@ -212,3 +212,38 @@ def test_cli_help_states_identification_scenario(capsys) -> None:
     text = capsys.readouterr().out
     for item in ("hysteresis.enabled=false", "cutting.enabled=false", "load.force=0.0"):
         assert item in text
+
+
+# --- resonances above the fit and the commissioning file (issue 13) -------------------------------------
+@pytest.fixture(scope="module")
+def commissioned_3k() -> tuple[dict, I.Fit, list]:
+    """The grid point of a 3 kHz mode at zeta 0.02: identified as python -m fts_control.identify does."""
+    p = P.load("nominal", overrides={"hf_mode.freq_hz": 3000.0, "hf_mode.zeta": 0.02})
+    return I.commission_offline(p)
+
+
+def test_finds_the_mode_above_the_fit_and_the_delay(commissioned_3k) -> None:
+    values, fit, res = commissioned_3k
+    assert len(res) == 1
+    assert _rel(res[0].freq_hz, 3000.0) < 0.01 and _rel(res[0].zeta, 0.02) < 0.2
+    assert abs(values["ident.delay_samples"] - 1.0) < 0.1
+    true = FtsPlant(P.load("nominal")).model               # mismatch as configured: the rig's own a1, a2, b
+    assert _rel(fit.a1, true.a1) < 0.01 and _rel(fit.b, true.b) < 0.01
+
+
+def test_no_resonance_without_the_mode() -> None:
+    p = I.identification_params("nominal", overrides={"hf_mode.enabled": False})
+    meas, fit = I.identify_offline(p, SWEEP)
+    res, _ = I.find_resonances(FtsPlant(p), fit, I.HighBandSweep(points=30))
+    assert res == []
+
+
+def test_commissioning_file_loads_and_the_controller_derives_from_it(commissioned_3k, tmp_path: Path) -> None:
+    from fts_control.core.controller import Controller
+    _, fit, res = commissioned_3k
+    path = I.write_model_yaml(tmp_path / "rig.yaml", fit, None, source="test", resonances=res)
+    flat = P.read_yaml(path)
+    assert {"ident.delay_samples", "ident.resonance_hz", "ident.resonance_zeta"} <= set(flat)
+    p = P.load("nominal", files=[str(path)], overrides={"law": "ilc_asmc"})
+    c = Controller(p)
+    assert c.observer.delay == 1 and [round(s.f0_hz) for s in c.notch.sections] == [round(res[0].freq_hz)]

@@ -13,7 +13,7 @@ N, DT = 1000, 1e-4
 def memory(kp, kd, lambda0, q_cutoff_hz=0.0, lead=0, ki=0.0, q_order=2):
     """A memory with these gains (identity Q and no lead unless given: eq. 26 as written)."""
     return IlcMemory(N, DT, IlcGains(kp=kp, kd=kd, ki=ki, lambda0=lambda0, q_cutoff_hz=q_cutoff_hz,
-                                     q_order=q_order, lead_samples=lead))
+                                     q_order=q_order, lead_samples=lead, law="pd", alpha=0.9))
 
 
 def fill(mem, e):
@@ -81,3 +81,112 @@ def test_unusable_trace_learns_nothing():
     assert not mem.update() and mem.u == [0.0] * N
     fill(mem, [float("nan")] * N)
     assert not mem.update() and mem.iterations == 0
+
+
+# -- the model-based learning filter (issue 13) -------------------------------------------------------------
+def _loop():
+    """A small stable sampled loop (A, B, C) standing in for the closed loop the learning sees."""
+    a = np.array([[0.9, 0.05, 0.0], [-0.3, 0.7, 0.1], [0.0, 0.0, 0.5]])
+    b = np.array([0.0, 1e-9, 2e-9])
+    c = np.array([1.0, 0.0, 0.5])
+    return a, b, c
+
+
+def _run_revolution(a, b, c, x, w, d):
+    e = np.zeros(N)
+    for k in range(N):
+        e[k] = c @ x + d[k]
+        x = a @ x + b * w[k]
+    return e, x
+
+
+def model_memory(alpha=0.8, q_cutoff_hz=1500.0):
+    mem = IlcMemory(N, DT, IlcGains(kp=0.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=q_cutoff_hz, q_order=2,
+                                    lead_samples=0, law="model", alpha=alpha))
+    from fts_control.core.learning_filter import frequency_response
+    a, b, c = _loop()
+    mem.set_closed_loop(frequency_response(a, b, c, mem.frequencies(), DT), (a, b, c))
+    return mem
+
+
+def test_model_law_removes_alpha_of_the_error_per_iteration_in_band():
+    """In periodic steady state e_next = (1 - alpha Q^2) e bin by bin: the inverse of T inside the Q band."""
+    from fts_control.core.learning_filter import frequency_response
+    mem = model_memory(alpha=0.8)
+    a, b, c = _loop()
+    t = np.arange(N) * DT
+    e = 1e-7 * np.sin(2 * np.pi * 40 * t) + 3e-8 * np.cos(2 * np.pi * 200 * t)
+    fill(mem, e)
+    assert mem.update()
+    t_resp = frequency_response(a, b, c, mem.frequencies(), DT)
+    e_next = e + np.fft.irfft(t_resp * np.fft.rfft(mem.u), n=N)          # the periodic response to u
+    q = q_filter_response(N, DT, 1500.0, 2)
+    expected = np.fft.irfft(np.fft.rfft(e) * (1 - 0.8 * q * q), n=N)
+    assert np.allclose(e_next, expected, atol=1e-13)
+    assert np.sqrt(np.mean(e_next ** 2)) < 0.25 * np.sqrt(np.mean(e ** 2))
+
+
+def test_model_law_converges_through_the_switching_transient():
+    """Continuous operation (no reset between iterations) on the loop: geometric convergence, no echo at the index.
+
+    Without the transient taken out, the error of the first samples after each switch is learned as if
+    it were repetitive and comes back at every index.
+    """
+    a, b, c = _loop()
+    t = np.arange(N) * DT
+    d = 2e-7 * np.sin(2 * np.pi * 20 * t) + 5e-8 * np.sin(2 * np.pi * 60 * t + 1.0)
+
+    def run(mem, iterations=8):
+        x = np.zeros(3)
+        rms = []
+        for _ in range(iterations):
+            e, x = _run_revolution(a, b, c, x, np.asarray(mem.u), d)
+            rms.append(float(np.sqrt(np.mean(e ** 2))))
+            fill(mem, e)
+            assert mem.update()
+        return rms
+
+    with_comp = run(model_memory(alpha=0.9))
+    mem = model_memory(alpha=0.9)
+    mem._transient = None                       # the same law without the transient model
+    without = run(mem)
+    assert with_comp[3] < 0.02 * with_comp[0]
+    assert with_comp[-1] < 0.5 * without[-1]
+
+
+def test_model_law_without_a_closed_loop_falls_back_to_pd():
+    mem = IlcMemory(N, DT, IlcGains(kp=1.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=0.0, q_order=2,
+                                    lead_samples=0, law="model", alpha=0.9))
+    e = np.linspace(-1.0, 1.0, N)
+    fill(mem, e)
+    assert mem.update()
+    assert np.allclose(mem.u, -e)
+
+
+def test_closed_loop_response_matches_the_controller_in_the_loop():
+    """T(f) of core/learning_filter.py equals the response of the real Controller on the model plant."""
+    from fts_control.core import params as P
+    from fts_control.core.closed_loop import ClosedLoop
+    from fts_control.core.learning_filter import SlidingLaw, frequency_response, loop_matrices
+
+    over = {"law": "ilc_asmc", "plant.mismatch_a1": 0.0, "plant.mismatch_a2": 0.0, "plant.mismatch_b": 0.0,
+            "hf_mode.enabled": False, "hysteresis.enabled": False, "cutting.enabled": False,
+            "sensor.noise_rms": 0.0, "sensor.quantum": 0.0, "dac.bits": 0, "asmc.phi": 0.0,
+            "reference.amplitude": 0.0}
+    p = P.load("nominal", overrides=over)
+    loop = ClosedLoop(p)
+    ctrl = loop.controller
+    ctrl.set_learning(False)
+    n = ctrl.ilc.n
+    j = np.arange(n)
+    bins = (50, 200, 400)
+    ctrl.ilc.u = list(sum(np.sin(2 * np.pi * fb * j / n) for fb in bins))
+    errs = []
+    list(loop.run(3, lambda s, c: errs.append(s.y_true - s.yd)))
+    e = np.fft.rfft(np.array(errs[-n:]))
+    law = ctrl.law
+    k = law.k_n + law.eta_hat / law.boundary
+    a, b, c = loop_matrices(ctrl._model, p["sample_time"], ctrl.observer, SlidingLaw(law.lambda1, law.lambda2, k), 1)
+    t = frequency_response(a, b, c, np.fft.rfftfreq(n, p["sample_time"]), p["sample_time"])
+    for fb in bins:
+        assert abs(e[fb] / (-0.5j * n) - t[fb]) < 1e-6 * abs(t[fb])

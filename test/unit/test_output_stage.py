@@ -117,7 +117,9 @@ def test_ilc_records_a_limited_sample_only_without_anti_windup():
         # the strategy alone: without the bumpless re-entry, which re-bases the reference on a limited sample
         c = Controller(P.load("nominal", overrides={"anti_windup": strategy, "u_max": 0.01,
                                                     "samples_per_iteration": 100, "reference.amplitude": 2e-8,
-                                                    "reentry.blend_time": 0.0}))
+                                                    "reentry.blend_time": 0.0,
+                                                    # eq. 26's law: the model law skips the start-up's samples
+                                                    "ilc.law": "pd"}))
         for k in range(50):
             theta = (k * TWO_PI / 100 + 1e-3) % TWO_PI
             c.step(-1e-6, theta, TWO_PI / (100 * TS))            # 1 um short: the law asks for more than 0.01 V

@@ -352,7 +352,7 @@ def test_not_a_bag(tmp_path):
 
 def test_bag_without_contract_topics(tmp_path):
     bag = tmp_path / "foreign"
-    rec = BagRecorder(bag, omit=[k for k in TYPES if k != "/clock"])
+    rec = BagRecorder(bag, omit=[k for k in TYPES if k != "clock"])
     rec.sample(0, 0, *[0.0] * 11)
     rec.close()
     rc, _, _, err = _main([str(bag)])

@@ -1,0 +1,231 @@
+"""Benchmark of the real-time loop (issue 12): the composed cell free-running, beside the lockstep cell.
+
+    python -m fts_control.bench_realtime [--iterations 10] [--rate-factor 1.0] [--hog] [--separate 0.05,0.1,0.2]
+
+One run measures, one after the other, each in a fresh worker process of this module on its own
+``ROS_DOMAIN_ID`` (``--domain``, default the environment's, then +1, +2 ...) with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``:
+
+``lockstep``      the composed cell, lockstep (the baseline: equal to the offline experiment);
+``free_running``  the composed cell free-running at ``--rate-factor`` in the real-time loop
+                  (:mod:`fts_control.ros.realtime`), ILC-ASMC, ``--iterations``;
+``hog``           (``--hog``) the same with a CPU hog (``while True: pass``) pinned to the other core
+                  (the hot thread pinned to CPU 0 in both free-running runs then);
+``separate``      (``--separate R1,R2,...``) the three nodes as processes, free-running, 2 iterations at
+                  each rate factor: late + missing fraction from the simulator's last log line; the highest
+                  rate with <= 0.1 % is printed.
+
+Printed: late / missing fraction (the drive's count at the DAC), the controller's own latency
+percentiles (sample latch -> command at the drive), the iterations it did not learn from, e_rms
+(true) per iteration and at the last one, free-running and lockstep; the machine's load
+(``/proc/loadavg``) before each run.  Targets are printed, never asserted (see README "Real time").
+The last line is one JSON object: ``late_fraction``, ``missing_fraction``, ``p99_latency_us``,
+``max_latency_us``, ``e_rms_nm_it10``, ``lockstep_e_rms_nm_it10`` (+ ``hog_*``, ``separate``, loads).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+LATE_TARGET = 0.001          # late + missing, quiet machine
+HOG_TARGET = 0.01            # late + missing, with a CPU hog
+P99_TARGET_US = 60.0
+E_RMS_RATIO_TARGET = 1.5
+
+
+def load() -> str:
+    try:
+        with open("/proc/loadavg") as f:
+            return " ".join(f.read().split()[:3])
+    except OSError:
+        return "?"
+
+
+def _env(domain: int) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def worker(mode: str, iterations: int, rate: float, cpu: int) -> int:
+    """One composed cell in this process; prints one JSON line (the report) last."""
+    from ..ros import cell
+    extra = ["-p", f"rate_factor:={rate}"]
+    if cpu >= 0:
+        extra += ["-p", f"realtime.cpu:={cpu}"]
+    args = cell.ros_args("nominal", "tuned", [], "ilc_asmc", iterations, mode, extra)
+    report: dict = {}
+    rc = cell.run_composed(args, "bench_rt", report=report)
+    report["rc"] = rc
+    print(json.dumps(report, default=float), flush=True)
+    return rc
+
+
+def run_worker(mode: str, iterations: int, rate: float, domain: int, cpu: int = -1,
+               timeout: float = 600.0) -> dict:
+    cmd = [sys.executable, "-m", "fts_control.bench.realtime", "--worker", mode, "--iterations", str(iterations),
+           "--rate-factor", str(rate), "--cpu", str(cpu)]
+    t0 = time.monotonic()
+    p = subprocess.run(cmd, env=_env(domain), cwd=str(ROOT), capture_output=True, text=True, timeout=timeout)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    if not lines:
+        return {"error": f"worker {mode} gave no report (exit {p.returncode}): {p.stderr.strip()[-400:]}"}
+    rep = json.loads(lines[-1])
+    rep["table"] = [ln for ln in p.stdout.splitlines() if re.match(r"^\s+\d+\s", ln) or ln.startswith("   !")]
+    rep["bench_wall_s"] = time.monotonic() - t0
+    return rep
+
+
+def start_hog(cpu: int) -> subprocess.Popen:
+    code = (f"import os\ntry:\n os.sched_setaffinity(0, {{{cpu}}})\nexcept OSError:\n pass\n"
+            "while True:\n pass\n")
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+def separate_fraction(rate: float, domain: int, timeout: float = 300.0) -> dict:
+    """The separate-process cell free-running at ``rate`` for 2 iterations: the simulator's late/missing count."""
+    cmd = [sys.executable, "-m", "fts_control.cell", "--separate", "--mode", "free_running", "--iterations", "2",
+           "--rate-factor", str(rate)]
+    p = subprocess.run(cmd, env=_env(domain), cwd=str(ROOT), capture_output=True, text=True, timeout=timeout)
+    out = p.stdout + p.stderr
+    m = re.search(r"done: (\d+) samples, \d+ samples/s, (\d+) missing, (\d+) late", out)
+    if not m:
+        return {"rate_factor": rate, "error": f"no simulator summary (exit {p.returncode})"}
+    n, miss, late = (int(x) for x in m.groups())
+    return {"rate_factor": rate, "samples": n, "missing": miss, "late": late,
+            # a late command was missing at its deadline too (the DAC held): each such sample once
+            "fraction": max(miss, late) / n if n else math.nan}
+
+
+def _last_true(rep: dict) -> float:
+    rows = rep.get("e_rms_nm") or []
+    if not rows:
+        return math.nan
+    last = rows[-1]
+    return float(last[1] if last[1] is not None else last[0])
+
+
+def _print_run(name: str, rep: dict, lock_rms: float) -> None:
+    if "error" in rep:
+        print(f"{name}: {rep['error']}")
+        return
+    n = rep.get("samples", 0)
+    print(f"{name}: {n} samples, missing at their latch (the DAC held) {rep['missing_commands']} "
+          f"({rep['missing_fraction'] * 100:.3f} %), of them late (taken at a later latch) {rep['late_commands']} "
+          f"({rep['late_fraction'] * 100:.3f} %); the controller's own late marks {rep['controller_late']}")
+    print(f"  latency latch -> command at the drive: p50 {rep['p50_latency_us']:.1f} us, "
+          f"p99 {rep['p99_latency_us']:.1f}, p99.9 {rep['p999_latency_us']:.1f}, max {rep['max_latency_us']:.1f} us; "
+          f"per-sample service p50 "
+          f"{rep['service_p50_us']:.1f} us, p99 {rep['service_p99_us']:.1f} us")
+    print(f"  SCHED_FIFO {rep['fifo'] or 'refused/off'}, cpu {rep['cpu'] or 'any'}, mlockall {rep['mlock']}; "
+          f"iterations not learned from (late): {rep['unlearned_late_iterations']}; ILC swap after "
+          f"{rep['ilc_swap_samples_max']} samples at most; slow thread's longest job {rep['slow_job_max_ms']:.1f} ms")
+    if rep.get("controller_faults"):
+        print(f"  controller faults: {rep['controller_faults']}, the first: {rep.get('fault_reason', '')}")
+    for ln in rep.get("table", []):
+        if ln.startswith("   !"):
+            print(f"  {ln.strip()}")          # an iteration not learned from, and why
+    rms = _last_true(rep)
+    per = " ".join(f"{i + 1}:{(r[1] if r[1] is not None else r[0]):.2f}" for i, r in enumerate(rep.get("e_rms_nm", [])))
+    print(f"  true e_rms per iteration (nm): {per}")
+    print(f"  e_rms at the last iteration {rms:.2f} nm = {rms / lock_rms:.2f} x lockstep {lock_rms:.2f} nm")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_realtime", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--rate-factor", type=float, default=1.0)
+    ap.add_argument("--hog", action="store_true", help="also run free-running with a CPU hog on the other core")
+    ap.add_argument("--separate", default="", metavar="R1,R2",
+                    help="also the separate-process cell, free-running, at these rate factors")
+    ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "42") or 42))
+    ap.add_argument("--worker", choices=("lockstep", "free_running"), help=argparse.SUPPRESS)
+    ap.add_argument("--cpu", type=int, default=-1, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.worker:
+        return worker(a.worker, a.iterations, a.rate_factor, a.cpu)
+    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    print(f"# bench_realtime {stamp}, {platform.machine()}, {os.cpu_count()} CPUs, "
+          f"CPython {platform.python_version()}, ILC-ASMC, nominal, {a.iterations} iterations, "
+          f"rate factor {a.rate_factor}", flush=True)
+    loads: dict[str, str] = {}
+    loads["lockstep"] = load()
+    print(f"# lockstep (baseline), load {loads['lockstep']}", flush=True)
+    lock = run_worker("lockstep", a.iterations, 1.0, a.domain)
+    lock_rms = _last_true(lock)
+    print(f"lockstep: true e_rms at iteration {a.iterations}: {lock_rms:.2f} nm "
+          f"({lock.get('samples', 0) / max(lock.get('wall_s', 1e-9), 1e-9):.0f} samples/s)", flush=True)
+    loads["free_running"] = load()
+    print(f"# free-running, real-time loop, load {loads['free_running']}", flush=True)
+    cpu = 0 if a.hog else -1
+    free = run_worker("free_running", a.iterations, a.rate_factor, a.domain + 1, cpu=cpu)
+    _print_run("free-running", free, lock_rms)
+    out = {"late_fraction": free.get("late_fraction"), "missing_fraction": free.get("missing_fraction"),
+           "p99_latency_us": free.get("p99_latency_us"), "max_latency_us": free.get("max_latency_us"),
+           "e_rms_nm_it10": _last_true(free), "lockstep_e_rms_nm_it10": lock_rms,
+           "p50_latency_us": free.get("p50_latency_us"), "p999_latency_us": free.get("p999_latency_us"),
+           "unlearned_late_iterations": free.get("unlearned_late_iterations"), "load": loads,
+           "iterations": a.iterations, "rate_factor": a.rate_factor, "date": stamp}
+    # composed, a late command is also a missing one at the latch it missed (the DAC held): each such sample once
+    bad = max(free.get("late_fraction") or 0.0, free.get("missing_fraction") or 0.0)
+    out["late_or_missing_fraction"] = bad
+    print(f"targets (quiet machine): late or missing {bad * 100:.3f} % <= {LATE_TARGET * 100:.1f} %: "
+          f"{'met' if bad <= LATE_TARGET else 'NOT met'}; p99 {out['p99_latency_us']:.1f} us <= {P99_TARGET_US:.0f}: "
+          f"{'met' if (out['p99_latency_us'] or math.inf) <= P99_TARGET_US else 'NOT met'}; e_rms "
+          f"{out['e_rms_nm_it10']:.2f} <= {E_RMS_RATIO_TARGET} x {lock_rms:.2f} nm: "
+          f"{'met' if out['e_rms_nm_it10'] <= E_RMS_RATIO_TARGET * lock_rms else 'NOT met'} "
+          f"(load {loads['free_running']})")
+    if a.hog:
+        hog = start_hog(1)
+        try:
+            time.sleep(0.5)
+            loads["hog"] = load()
+            print(f"# free-running with a CPU hog on CPU 1 (hot thread on CPU 0), load {loads['hog']}", flush=True)
+            hr = run_worker("free_running", a.iterations, a.rate_factor, a.domain + 2, cpu=0)
+        finally:
+            hog.kill()
+            hog.wait()
+        _print_run("free-running + hog", hr, lock_rms)
+        hbad = max(hr.get("late_fraction") or 0.0, hr.get("missing_fraction") or 0.0)
+        out["hog_late_or_missing_fraction"] = hbad
+        print(f"target with a hog: late or missing {hbad * 100:.3f} % <= {HOG_TARGET * 100:.0f} %: "
+              f"{'met' if hbad <= HOG_TARGET else 'NOT met'}")
+        out.update({f"hog_{k}": hr.get(k) for k in ("late_fraction", "missing_fraction", "p99_latency_us",
+                                                    "max_latency_us", "unlearned_late_iterations")})
+        out["hog_e_rms_nm_it10"] = _last_true(hr)
+    if a.separate:
+        rates = [float(x) for x in a.separate.split(",") if x.strip()]
+        sep = []
+        for i, r in enumerate(rates):
+            loads[f"separate_{r:g}"] = load()
+            res = separate_fraction(r, a.domain + 3 + i)
+            sep.append(res)
+            print(f"separate processes, free-running, rate factor {r:g}: "
+                  + (res["error"] if "error" in res else
+                     f"{res['missing']} missing at their deadline ({res['late']} of them or others late) of "
+                     f"{res['samples']} "
+                     f"({res['fraction'] * 100:.3f} %)") + f" (load {loads[f'separate_{r:g}']})", flush=True)
+        ok = [s["rate_factor"] for s in sep if "error" not in s and s["fraction"] <= LATE_TARGET]
+        best = max(ok) if ok else None
+        print(f"separate processes: highest rate factor with late + missing <= 0.1 %: {best}")
+        out["separate"] = sep
+        out["separate_best_rate"] = best
+    print(json.dumps(out, default=float))
+    return 0 if "error" not in free and "error" not in lock else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

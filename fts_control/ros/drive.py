@@ -1,0 +1,101 @@
+"""The drive seam: what an FTS drive node provides to a controller composed with it (issue 12).
+
+The simulator node is one implementation of the FTS drive; a machine's drive node (an FPGA
+or EtherCAT encoder/DAC interface) is another.  A drive owns the **sample clock**: it latches
+the tool encoder (and the spindle angle) every ``sample_time`` of host time, whether or not the
+controller has answered, and at each latch it puts the newest command it has on the DAC
+(holding the last one when the answer is missing, counting it).  What it exchanges with the
+controller is exactly the topic contract of :mod:`fts_control.ros.topics`, in the same bytes:
+
+==================  ==========================================================================
+``encoder``         the encoder JointState (:class:`fts_control.ros.wire.JointStateWire`, joints
+                    ``fts_z`` and, simulated only, ``fts_z_true``), stamp = the sample's time
+``spindle``         the spindle JointState (theta, omega at that stamp), every ``spindle_divider``
+                    samples, *before* the encoder sample of the same stamp
+``command``         the controller's answer, stamp = the sample it answers, effort = volts
+==================  ==========================================================================
+
+Composed in one process for 10 kHz (:class:`fts_control.ros.realtime.RealtimeCell`), the drive
+hands samples to the controller by a function call and the controller hands its command back
+the same way, in the loop's one hot thread; the drive still publishes ``encoder`` and
+``spindle`` and the controller ``command`` on their topics (after the hand-over), so ``ros2
+topic echo``, ``ros2 bag record`` and a supervisor in another process see the same stream.
+
+A drive implements :class:`Drive`.  Its node keeps ``/diagnostics`` (late and missing commands
+counted at the DAC), ``~/stop`` and its parameters on the ordinary executor.  The hot part:
+
+* :meth:`Drive.next_latch` - host ``time.monotonic()`` of the next latch (the loop waits for it);
+* :meth:`Drive.service` - at or after a latch: apply the command (or hold the last one), latch
+  the sample(s) whose time has come and deliver each to the sinks (:meth:`Drive.connect`);
+* the sinks: ``on_spindle(msg)`` and ``on_encoder(raw)`` of the controller (and of a composed
+  supervisor, called after the controller's answer), and the ``latched_at`` time of the sample;
+* :meth:`Drive.on_command` - the controller's command bytes (the ``command`` topic's).
+
+:class:`SimulatedDrive` is the simulator node behind this seam (``test/system/test_realtime_cell.py``
+runs the composed cell through it and checks that an outside reader still gets both streams).
+"""
+from __future__ import annotations
+
+from typing import Callable, Protocol
+
+
+class Drive(Protocol):
+    """The hot interface of an FTS drive composed with the controller (see the module)."""
+
+    #: host seconds between two latches (sample_time / rate_factor for a slowed simulator)
+    period: float
+
+    def connect(self, on_spindle: list[Callable], on_encoder: Callable[[bytes], None],
+                after: list[Callable[[bytes], None]], set_latched: Callable[[float], None]) -> None:
+        """Deliver every latched sample: ``set_latched(t)`` (host time of the latch), the spindle message to
+        each of ``on_spindle`` when one is due, the encoder bytes to ``on_encoder`` (the controller: its
+        command comes back through :meth:`on_command` within the call), then to each of ``after``."""
+
+    def start(self) -> None:
+        """Start the sample clock: the first sample is latched now."""
+
+    def next_latch(self) -> float | None:
+        """Host time (``time.monotonic()``) of the next latch; None once the drive has stopped."""
+
+    def service(self, now: float) -> None:
+        """Latch and deliver every sample whose time has come by ``now`` (the command on the DAC first)."""
+
+    def on_command(self, raw: bytes) -> None:
+        """The controller's command (``command`` JointState bytes) for the sample its stamp names."""
+
+    @property
+    def done(self) -> bool:
+        """The drive has stopped (its ``~/stop``, ``max_samples``)."""
+
+
+class SimulatedDrive:
+    """:class:`fts_control.ros.simulator_node.SimulatorNode` (free-running) behind the :class:`Drive` seam."""
+
+    def __init__(self, sim) -> None:
+        if sim.lockstep:
+            raise ValueError("SimulatedDrive: the real-time loop paces a free-running simulator "
+                             "(mode free_running); lockstep has no sample clock")
+        self.sim = sim
+        self.period = float(sim.p["sample_time"]) / float(sim.p["rate_factor"])
+
+    def connect(self, on_spindle, on_encoder, after, set_latched) -> None:
+        self.sim.connect_local(on_spindle, on_encoder, after, set_latched)
+
+    def start(self) -> None:
+        self.sim.start()
+
+    def next_latch(self) -> float | None:
+        sim = self.sim
+        if not sim.started or sim.stopped:
+            return None
+        return sim._t0 + (sim.plant.k + 1) * self.period
+
+    def service(self, now: float) -> None:
+        self.sim.tick(now)
+
+    def on_command(self, raw: bytes) -> None:
+        self.sim.on_command(raw)
+
+    @property
+    def done(self) -> bool:
+        return self.sim.done

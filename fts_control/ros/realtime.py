@@ -1,0 +1,382 @@
+"""The real-time loop of the composed cell (issue 12): a controller composed with its drive at 10 kHz.
+
+    python -m fts_control.cell --mode free_running            # composed: this loop (--no-realtime: the old one)
+    python -m fts_control.bench_realtime [--hog]              # beside the lockstep cell, last line JSON
+
+One **hot thread** does only the per-sample path, paced by the drive's sample clock
+(:class:`fts_control.ros.drive.Drive`; here :class:`~fts_control.ros.drive.SimulatedDrive`):
+
+1. wait for the next latch: ``time.sleep`` until ``realtime.spin_time`` before it, then spin
+   on ``time.monotonic()`` (a bare sleep overshoots by 50-100 us here);
+2. the drive latches the sample (the command it holds goes on the DAC first; a missing one is
+   held and counted) and hands it to the controller by a call, the controller's command back
+   to the drive by a call (:meth:`SimulatorNode.connect_local`, ``ControllerNode.command_sink``):
+   the deadline's part ends there;
+3. then the topics are published (``encoder``, ``spindle``, ``command``, ``controller_state``,
+   ``clock``) and the composed supervisor takes the sample (its per-sample sums only).
+
+**Measured** (``python -m fts_control.bench_realtime``; README "Real time"): through DDS, even in
+one process, one publish to a subscribed reader and its take cost the loop several times the
+control step, so the co-located readers of the per-sample topics (the controller's ``encoder``
+and ``spindle``, the supervisor's, the simulator's ``command``) are removed once the cell has
+started and the samples go by call; the topics keep their publishers and every outside reader
+(``ros2 topic echo``, ``ros2 bag record``, a supervisor in another process) gets every message,
+published right after the command reached the drive: the same bytes, stamps and order as before.
+
+Everything slow runs on **one slow thread**: the executor (parameters, services, lifecycle,
+``/diagnostics`` timers, ``iteration_boundary``, tool paths) and the jobs the hot path hands over:
+the ILC update (taken at the index by :meth:`IlcMemory.take_trace`, computed by
+:meth:`IlcMemory.compute`, swapped in at the first sample after it is ready; the samples before
+the swap play the previous signal and are not recorded), the timing summary of an iteration and
+the controller's ``/diagnostics`` at the index, the supervisor's end of an iteration (metrics,
+table, announcement), and a young-generation garbage collection.  Callbacks that change state
+(services, parameter sets, subscriptions) run under the cell lock, which the hot thread holds for
+each sample; timers and guard conditions (read-only diagnostics, the jobs) run without it.
+
+On the OS side (each refused with a log line, the loop runs anyway): the hot thread ``SCHED_FIFO``
+at ``realtime.priority`` (the slow thread ``SCHED_FIFO`` 10 below it: a slow thread preempted by
+other processes while it holds the GIL would stall the hot one), CPU affinity ``realtime.cpu`` (the
+slow thread on the other CPUs), ``mlockall``; the garbage collector is frozen after start-up and
+disabled in the loop; ``sys.setswitchinterval`` is lowered so the hot thread gets the GIL back
+within :data:`SWITCH_INTERVAL` of its wake-up.
+"""
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import sys
+import threading
+import time
+from array import array
+from collections import deque
+from typing import Any, Callable
+
+import rclpy
+from rclpy.executors import ConditionReachedException, ExternalShutdownException, ShutdownException, TimeoutException
+from rclpy.guard_condition import GuardCondition
+from rclpy.timer import Timer
+
+from ..core.config import RealtimeConfig
+from .drive import SimulatedDrive
+from .realtime_timing import percentiles_of, summarize
+
+#: GIL switch interval in the loop, s: the longest the hot thread waits for the slow thread to let go
+SWITCH_INTERVAL = 5e-5
+#: the slow thread's executor wait, s (a job wakes it at once through a guard condition; each wait costs
+#: ~0.3 ms of Python that competes for the GIL, so it is not shorter)
+SLOW_WAIT = 0.1
+MCL_CURRENT, MCL_FUTURE = 1, 2
+DEBUG: list | None = [] if os.environ.get("FTS_RT_DEBUG") else None   # (kind, what, t, dt): FTS_RT_DEBUG=1
+#: how often the slow thread looks whether a gated per-sample topic has readers, s
+GATE_PERIOD = 0.1
+#: service calls whose duration is logged (the per-sample cost of the hot path), from the start
+WORK_LOG = 200000
+
+
+def os_setup(cfg: RealtimeConfig, log: Callable[[str], None], priority: int | None = None,
+             cpus: set[int] | None = None, mlock: bool | None = None) -> dict[str, Any]:
+    """Scheduling of the calling thread: CPU affinity, SCHED_FIFO, mlockall; what was applied (refusals logged)."""
+    got: dict[str, Any] = {"cpu": None, "fifo": 0, "mlock": False}
+    prio = cfg.priority if priority is None else priority
+    if cpus is None and cfg.cpu >= 0:
+        cpus = {cfg.cpu}
+    if cpus:
+        try:
+            os.sched_setaffinity(0, cpus)
+            got["cpu"] = sorted(cpus)
+        except (OSError, ValueError, AttributeError) as exc:
+            log(f"realtime: CPU affinity {sorted(cpus)} refused ({exc}): the thread is not pinned")
+    if prio > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            got["fifo"] = prio
+        except (OSError, AttributeError) as exc:
+            log(f"realtime: SCHED_FIFO priority {prio} refused ({exc}; needs CAP_SYS_NICE or an rtprio limit): "
+                "ordinary scheduling, expect late samples under load")
+    if cfg.mlock if mlock is None else mlock:
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                err = ctypes.get_errno()
+                log(f"realtime: mlockall refused ({os.strerror(err)}; needs CAP_IPC_LOCK or a memlock limit): "
+                    "pages may fault on the hot path")
+            else:
+                got["mlock"] = True
+        except (OSError, AttributeError) as exc:
+            log(f"realtime: mlockall unavailable ({exc})")
+    return got
+
+
+def ordinary_scheduling() -> None:
+    """Back to SCHED_OTHER for the calling thread (after the loop)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
+
+
+def wait_until(deadline: float, spin: float, clock: Callable[[], float] = time.monotonic) -> None:
+    """Sleep until ``spin`` before ``deadline``, then spin on the clock until it has come."""
+    rest = deadline - clock() - spin
+    if rest > 0.0:
+        time.sleep(rest)
+    while clock() < deadline:
+        pass
+
+
+class _NoTake:
+    """A subscription handle replaced by direct delivery: there is never a message to take."""
+
+    @staticmethod
+    def take_message(*_a):
+        return None
+
+
+class DirectSubscription:
+    """Stands for a removed co-located subscription in :class:`SpindleInput` (its messages come by call)."""
+
+    handle = _NoTake()
+    msg_type = None
+    raw = False
+
+    @staticmethod
+    def get_publisher_count() -> int:
+        return 1                          # the drive, in this process
+
+
+class GatedPublisher:
+    """A per-sample publisher that publishes only while the topic has a reader (the slow thread looks every
+    :data:`GATE_PERIOD`): a publish to no reader still costs the hot path ~10 us here.  An outside reader that
+    subscribes (``ros2 topic echo``, ``ros2 bag record``) gets the stream from the next look on."""
+
+    __slots__ = ("pub", "open")
+
+    def __init__(self, pub) -> None:
+        self.pub = pub
+        self.open = True
+
+    def publish(self, msg) -> None:
+        if self.open:
+            self.pub.publish(msg)
+
+    def refresh(self) -> None:
+        self.open = self.pub.get_subscription_count() > 0
+
+    def __getattr__(self, name: str):
+        return getattr(self.pub, name)
+
+
+class SlowThread(threading.Thread):
+    """The executor and the hot path's jobs, off the hot thread (see the module)."""
+
+    def __init__(self, executor, lock: threading.Lock, errors, wake_node, priority: int = 0,
+                 cpus: set[int] | None = None, log: Callable[[str], None] = print) -> None:
+        super().__init__(name="fts_slow", daemon=True)
+        self.executor, self.lock, self.errors = executor, lock, errors
+        self.priority, self.cpus, self.log = priority, cpus, log
+        self._jobs: deque = deque()
+        self._stop_flag = False
+        self._wake = wake_node.create_guard_condition(lambda: None)
+        self.gates: list[GatedPublisher] = []
+        self._gate_t = 0.0
+        self.jobs_run = 0
+        self.job_max_s = 0.0
+        self.job_max_name = ""
+        self.applied: dict[str, Any] = {}
+
+    def submit(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on this thread soon (from the hot thread: an append and a trigger)."""
+        self._jobs.append(fn)
+        self._wake.trigger()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop_flag = True
+        self._wake.trigger()
+        self.join(timeout)
+
+    def run(self) -> None:
+        cfg_prio = self.priority
+        if cfg_prio > 0 or self.cpus:
+            from types import SimpleNamespace
+            self.applied = os_setup(SimpleNamespace(priority=cfg_prio, cpu=-1, mlock=False), self.log,
+                                    priority=cfg_prio, cpus=self.cpus, mlock=False)
+        try:
+            while not self._stop_flag and self.executor.context.ok():
+                self._run_jobs()
+                self._spin_once()
+                now = time.monotonic()
+                if now - self._gate_t >= GATE_PERIOD:
+                    self._gate_t = now
+                    for g in self.gates:
+                        g.refresh()
+            self._run_jobs()
+        except (ExternalShutdownException, ShutdownException):
+            pass
+        finally:
+            ordinary_scheduling()
+
+    def _run_jobs(self) -> None:
+        jobs = self._jobs
+        while jobs:
+            fn = jobs.popleft()
+            t0 = time.monotonic()
+            try:
+                fn()
+            except Exception as exc:      # a job's error must not end the cell: counted, logged
+                self.errors.record("realtime job", exc)
+            dt = time.monotonic() - t0
+            if DEBUG is not None:
+                DEBUG.append(("job", getattr(fn, "__qualname__", "?"), t0, dt))
+            self.jobs_run += 1
+            if dt > self.job_max_s:
+                self.job_max_s = dt
+                self.job_max_name = getattr(fn, "__qualname__", repr(fn))
+
+    def _spin_once(self) -> None:
+        try:
+            handler, entity, _node = self.executor.wait_for_ready_callbacks(timeout_sec=SLOW_WAIT)
+        except (TimeoutException, ConditionReachedException):
+            return
+        try:
+            if isinstance(entity, (Timer, GuardCondition)):
+                handler()                 # diagnostics timers read; the wake-up runs no code of its own
+            else:
+                with self.lock:           # services, parameters, subscriptions change state: between samples
+                    handler()
+            exc = handler.exception()
+            if exc is not None:
+                raise exc
+        except (ExternalShutdownException, ShutdownException):
+            raise
+        except Exception as exc:
+            self.errors.record("executor", exc)
+
+
+def _collect_young() -> None:
+    gc.collect(1)                         # young generations only: the frozen start-up objects are not scanned
+
+
+def _warm_up(ctl, sup) -> None:
+    """First calls of what the index runs (numpy's percentile, the status messages, the collector): their
+    one-off costs (lazy imports, caches) would otherwise fall on the first index, tens of ms here."""
+    summarize(0, array("d", [1e-5] * 64), 64, 0, 0)
+    ctl.status()
+    sup.status()
+    gc.collect(1)
+
+
+def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str, Any]:
+    """Run the composed, free-running cell in the real-time loop until the supervisor or the drive ends it.
+
+    Returns what was measured: samples, the drive's late and missing commands, the controller's
+    latency percentiles over the run (us), the OS settings applied, the slow thread's longest job.
+    """
+    drive = SimulatedDrive(sim)
+    cfg = RealtimeConfig.from_params(ctl.p)
+    lock = threading.Lock()
+    # direct hand-over: the co-located readers of the per-sample topics go, the publishers stay (see the module)
+    for node, sub in ((ctl, ctl.sub_enc), (ctl, ctl.sub_spindle), (sup, sup.sub_enc), (sup, sup.sub_spindle),
+                      (sim, sim.sub_cmd)):
+        node.destroy_subscription(sub)
+    ctl.spindle.sub = sup.spindle.sub = DirectSubscription()
+
+    def set_latched(t: float) -> None:
+        ctl.latched_at = t
+    drive.connect([ctl.on_spindle, sup.on_spindle], ctl.on_encoder, [sup.on_encoder], set_latched)
+    ctl.command_sink = drive.on_command
+    ctl._deadline = drive.period          # composed: the command must be at the drive before its next latch
+    hot_cpus = {cfg.cpu} if cfg.cpu >= 0 else None
+    others = None
+    if hot_cpus:
+        try:
+            others = set(os.sched_getaffinity(0)) - hot_cpus or None
+        except (OSError, AttributeError):
+            others = None
+    slow = SlowThread(executor, lock, errors, ctl, priority=max(cfg.priority - 10, 1) if cfg.priority else 0,
+                      cpus=others, log=log)
+    for node, attr in ((sim, "pub_enc"), (sim, "pub_spindle"), (sim, "pub_clock"), (ctl, "pub_cmd"),
+                       (ctl, "pub_state")):
+        pub = getattr(node, attr, None)
+        if pub is not None:
+            gate = GatedPublisher(pub)
+            gate.refresh()
+            setattr(node, attr, gate)
+            slow.gates.append(gate)
+    ctl.defer = sup.defer = slow.submit
+    sup.timing_source = ctl.timing_done.get
+    core = ctl.core
+    if core is not None and cfg.ilc_worker and core.ilc is not None:
+        core.defer = slow.submit
+    _warm_up(ctl, sup)
+    old_si = sys.getswitchinterval()
+    gc.collect()
+    gc.freeze()                           # start-up objects: never scanned again
+    gc.disable()
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    applied = os_setup(cfg, log)
+    log(f"realtime: hot thread {'SCHED_FIFO ' + str(applied['fifo']) if applied['fifo'] else 'SCHED_OTHER'}, "
+        f"cpu {applied['cpu'] or 'any'}, mlockall {'on' if applied['mlock'] else 'off'}, "
+        f"ILC update {'on the slow thread' if core is not None and core.defer else 'inline'}")
+    slow.start()
+    spin = cfg.spin_time
+    loop_errors = 0
+    seen_boundaries = core.boundaries if core is not None else 0
+    work = array("d", bytes(8 * WORK_LOG))   # host time of each service call (the per-sample cost), first samples
+    n_work = 0
+    t_start = time.monotonic()
+    try:
+        with lock:
+            drive.start()
+        while not (sup.done or drive.done) and rclpy.ok():
+            nxt = drive.next_latch()
+            if nxt is None:
+                break
+            wait_until(nxt, spin)
+            if DEBUG is not None and time.monotonic() - nxt > 0.002:
+                DEBUG.append(("late wake", "", nxt, time.monotonic() - nxt))
+            with lock:
+                try:
+                    t_w = time.monotonic()
+                    drive.service(t_w)
+                    if DEBUG is not None and time.monotonic() - t_w > 0.002:
+                        DEBUG.append(("long service", "", t_w, time.monotonic() - t_w))
+                    if n_work < WORK_LOG:
+                        work[n_work] = time.monotonic() - t_w
+                        n_work += 1
+                except (ExternalShutdownException, ShutdownException):
+                    raise
+                except Exception as exc:  # a sink's error: counted on every node's /diagnostics, the loop goes on
+                    loop_errors += 1
+                    errors.record("realtime loop", exc)
+            c = ctl.core
+            if c is not None and c.boundaries != seen_boundaries:
+                seen_boundaries = c.boundaries
+                slow.submit(_collect_young)
+    except (KeyboardInterrupt, ExternalShutdownException, ShutdownException):
+        pass
+    finally:
+        wall = time.monotonic() - t_start
+        ordinary_scheduling()
+        sys.setswitchinterval(old_si)
+        slow.stop()
+        gc.enable()
+        ctl.command_sink = None
+        for g in slow.gates:
+            g.open = True
+    (p50, p99, p999), lat_max = percentiles_of(list(ctl.timing_chunks))
+    import numpy as np
+    (w50, w99, _), w_max = percentiles_of([np.frombuffer(work, dtype=float, count=n_work)])
+    n = sim.plant.k
+    return {"samples": n, "wall_s": wall, "late_commands": sim.late_commands,
+            "missing_commands": sim.missing_commands, "controller_late": ctl.late_commands,
+            "late_fraction": sim.late_commands / n if n else float("nan"),
+            "missing_fraction": sim.missing_commands / n if n else float("nan"),
+            "p50_latency_us": p50, "p99_latency_us": p99, "p999_latency_us": p999, "max_latency_us": lat_max,
+            "fifo": applied["fifo"], "cpu": applied["cpu"], "mlock": applied["mlock"],
+            "slow_job_max_ms": slow.job_max_s * 1e3, "slow_job_max": slow.job_max_name,
+            "service_p50_us": w50, "service_p99_us": w99, "loop_errors": loop_errors,
+            "unlearned_late_iterations": core.unlearned_late if core is not None else 0,
+            "controller_faults": ctl.safe.faults if ctl.safe is not None else 0,
+            "fault_reason": ctl.safe.fault_reason if ctl.safe is not None else "",
+            "ilc_swap_samples_max": core.swap_samples_max if core is not None else 0}

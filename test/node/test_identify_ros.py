@@ -1,0 +1,90 @@
+"""Identification through the drive's topics (``identify --ros``) against the simulator node.
+
+Lockstep: the simulator's plant is the offline plant and every sample is answered in order, so the
+measurement and the fit are the offline ones to the last bit.  Refusals: an active controller on the
+command topic, an amplitude above the limit, a free-running drive the tool cannot keep up with.
+"""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+from rosutil import ROOT, isolated_env, scenario, start, stop
+
+from fts_control.tools import identify as ident
+
+#: a short sweep around the 247 Hz resonance (the full 41-point one is ~300 000 samples)
+SWEEP = ["--points", "10", "--f-min", "20", "--settle", "0.05", "--max-measure", "0.05", "--no-resonances"]
+CFG = ident.SweepConfig(f_min_hz=20.0, points=10, settle_s=0.05, max_measure_s=0.05)
+TIMEOUT = 600.0
+
+
+def _env():
+    d = os.environ.get("FTS_TEST_DOMAIN")
+    return isolated_env(int(d) if d else None)
+
+
+def _drive(env, namespace, *extra):
+    """The simulator node alone, as a drive for identification (the disturbances identify --offline turns off)."""
+    args = ["--ros-args", "--params-file", scenario("nominal"), "-r", f"__ns:=/{namespace}",
+            "-p", "expect_subscribers:=1"]
+    for k, v in ident.IDENTIFICATION_OVERRIDES.items():
+        args += ["-p", f"{k}:={str(v).lower()}"]
+    return start("fts_control.ros.simulator_node", args + list(extra), env)
+
+
+def _identify(env, *args, timeout=TIMEOUT):
+    return subprocess.run([sys.executable, "-m", "fts_control.identify", "--ros", *args], env=env, cwd=str(ROOT),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_lockstep_identification_through_the_topics_equals_offline(tmp_path):
+    env = _env()
+    sim = _drive(env, "idz")
+    model = tmp_path / "model.yaml"
+    try:
+        res = _identify(env, "--namespace", "idz", *SWEEP, "--output", str(model))
+    finally:
+        stop(sim)
+    assert res.returncode == 0, res.stdout + res.stderr
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    meas, fit = ident.identify_offline(ident.identification_params("nominal"), CFG)
+    assert got["samples"] == meas.total_samples
+    assert got["mode"] == "lockstep"
+    for k in ("a1", "a2", "b", "residual", "delay_s"):
+        assert got[k] == pytest.approx(getattr(fit, k), rel=1e-12), k
+    params = yaml.safe_load(model.read_text())["/**"]["ros__parameters"]["model"]
+    assert params == pytest.approx({"a1": fit.a1, "a2": fit.a2, "b": fit.b}, rel=1e-12)
+    assert "ROS drive /idz/simulator" in model.read_text()
+
+
+def test_refused_while_an_active_controller_commands_the_drive():
+    env = _env()
+    cell = start("fts_control.ros.cell", ["--iterations", "1000", "--namespace", "ida", "--controller", "pid"], env)
+    try:
+        res = _identify(env, "--namespace", "ida", *SWEEP, "--timeout", "15")
+    finally:
+        stop(cell)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "/ida/controller is active" in res.stderr and "ros2 lifecycle set /ida/controller deactivate" in res.stderr
+    assert "cleanup" in res.stderr
+
+
+def test_refused_above_the_amplitude_limit():
+    res = _identify(isolated_env(), "--amplitude", "2.0", timeout=60)
+    assert res.returncode == 2 and "exceeds --max-amplitude 1 V" in res.stderr, res.stderr
+
+
+def test_free_running_drive_it_cannot_keep_up_with_is_refused_not_measured_wrong():
+    """Real time (10 000 samples/s of wall clock) on a shared test host: commands come late, samples are lost, or
+    the drive is too busy to report: the tool says so instead of fitting an input the drive did not apply."""
+    env = _env()
+    sim = _drive(env, "idf", "-p", "mode:=free_running", "-p", "rate_factor:=1.0")
+    try:
+        res = _identify(env, "--namespace", "idf", *SWEEP)
+    finally:
+        stop(sim)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert any(why in res.stderr for why in ("commands late", "were lost", "did not report")), res.stderr

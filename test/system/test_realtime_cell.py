@@ -1,0 +1,82 @@
+"""Issue 12: the composed cell free-running in the real-time loop, through the drive seam.
+
+The cell runs as a process (``python -m fts_control.cell --mode free_running``: the simulator is
+the drive behind :class:`fts_control.ros.drive.SimulatedDrive`, samples and commands go by call);
+the test process is an outside subscriber, as ``ros2 topic echo`` would be.  Checked: the run ends
+by itself with its table, every row carrying the timing columns (late, missing, p50 ... max), the
+controller's ``/diagnostics`` carry the per-iteration timing, and an outside reader still gets the
+``encoder`` and ``command`` streams (each command stamped with a sample time).  No
+speed is asserted (a loaded machine only makes late samples, which the columns show); every wait
+is for an event under a generous bound.
+"""
+import re
+import time
+
+import pytest
+from rosutil import Probe, isolated_env, start, stop
+
+pytestmark = pytest.mark.system
+
+ITER = 3
+TIMEOUT = 600.0
+
+
+def test_free_running_composed_cell_runs_the_realtime_loop_and_keeps_its_topics():
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from fts_control.ros import qos, stamps
+
+    env = isolated_env(175)
+    ns = "rt_cell"
+    probe = Probe(env)
+    enc, cmd, timing = [], [], {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith(f"/{ns}/controller"):
+                v = {kv.key: kv.value for kv in st.values}
+                if "timing.iteration" in v:
+                    timing[int(v["timing.iteration"])] = v
+    probe.node.create_subscription(JointState, f"/{ns}/encoder", lambda m: enc.append(stamps.stamp_ns(m.header.stamp)),
+                                   qos.QOS_SAMPLES)
+    probe.node.create_subscription(JointState, f"/{ns}/command", lambda m: cmd.append(stamps.stamp_ns(m.header.stamp)),
+                                   qos.QOS_SAMPLES)
+    diag = Probe(env, "diag_probe")         # its own executor: the 2 kHz streams must not starve it
+    diag.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.QOS_DIAG)
+
+    def spin_both(cond, timeout):
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end and not cond():
+            probe.executor.spin_once(timeout_sec=0.005)
+            for _ in range(3):
+                diag.executor.spin_once(timeout_sec=0.0)
+        return cond()
+    cell = start("fts_control.cell", ["--mode", "free_running", "--rate-factor", "0.2", "--iterations", str(ITER),
+                                      "--namespace", ns], env)
+    try:
+        spin_both(lambda: cell.poll() is not None, TIMEOUT)
+        spin_both(lambda: len(timing) >= 1, 30.0)     # a status may still be on its way
+        out, _ = cell.communicate(timeout=60)
+    finally:
+        stop(cell)
+        probe.close()
+        diag.close()
+    assert cell.returncode == 0, out
+    assert "real-time loop" in out, out
+    header = next(ln for ln in out.splitlines() if ln.startswith("iter"))
+    assert header.split()[-6:] == ["late", "miss", "p50us", "p99us", "p999us", "max_us"], out
+    rows = [ln.split() for ln in out.splitlines() if re.match(r"^\s+\d+\s+\d", ln)]
+    assert [int(r[0]) for r in rows] == list(range(1, ITER + 1)), out
+    for r in rows:
+        assert len(r) == 13 and r[7].isdigit() and r[8].isdigit(), out     # late and missing counted per row
+    # /diagnostics at each index (the last ones may leave with the process): the table shows the controller's count
+    assert 1 in timing, (sorted(timing), out)
+    for r in rows:
+        t = timing.get(int(r[0]))
+        if t is not None:
+            assert int(r[7]) == int(t["timing.late"]) and int(t["timing.samples"]) > 0, (t, out)
+    # the outside reader: both streams, in order, each command stamped with a sample's time
+    assert len(enc) > 10 and len(cmd) > 10, (len(enc), len(cmd), out)
+    assert enc == sorted(enc) and cmd == sorted(cmd)
+    assert all(c % 100000 == 0 for c in cmd) and min(enc) <= max(cmd), out    # each answers a sample stamp

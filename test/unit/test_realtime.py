@@ -1,0 +1,157 @@
+"""Issue 12, the maths and bookkeeping of real time: the split ILC update, per-sample marks, timing figures."""
+from __future__ import annotations
+
+import math
+from array import array
+
+import numpy as np
+import pytest
+
+from fts_control.core import params as P
+from fts_control.core.closed_loop import ClosedLoop
+from fts_control.core.config import IlcGains
+from fts_control.core.controller import Controller
+from fts_control.core.ilc import IlcMemory
+from fts_control.ros import realtime_timing as rt
+
+pytestmark = pytest.mark.unit
+
+N = 400
+TS = 1e-4
+
+
+def _memory(seed: int = 3) -> IlcMemory:
+    p = P.load("nominal")
+    mem = IlcMemory(N, TS, IlcGains.from_params(p))
+    rng = np.random.default_rng(seed)
+    mem.load(rng.normal(0, 1e-3, N), 4)
+    for j in range(N):
+        if j % 37:                       # some bins unseen: the interpolation runs too
+            mem.record(j, float(rng.normal(0, 1e-8)))
+    return mem
+
+
+def test_update_equals_commit_of_compute_of_the_taken_trace():
+    a, b = _memory(), _memory()
+    assert a.update() is True
+    taken = b.take_trace()
+    assert b._seen == [False] * N        # the memory started a fresh trace
+    new = b.compute(taken)
+    assert b.iterations == 4             # compute changed nothing
+    assert b.commit(new) is True
+    assert a.u == b.u and a.iterations == b.iterations == 5
+
+
+def test_compute_of_an_unusable_trace_is_none_and_commits_nothing():
+    mem = _memory()
+    mem.clear_trace()
+    mem.record(0, 1e-9)                  # fewer than half the bins
+    u0 = list(mem.u)
+    assert mem.compute(mem.take_trace()) is None
+    assert mem.commit(None) is False and mem.u == u0 and mem.iterations == 4
+
+
+def _loop(defer: list | None = None, late_at=(), **over):
+    """The offline closed loop (plant + controller); ``late_at``: samples whose command is marked late."""
+    p = P.load("nominal", overrides={"law": "ilc_asmc", **over})
+    ctl = Controller(p)
+    if defer is not None:
+        ctl.defer = defer.append
+    late = set(late_at)
+
+    def hook(s, c) -> None:
+        if s.k in late:
+            c.mark_late()
+    return ClosedLoop(p, ctl), hook
+
+
+def _samples(loop, hook, n: int) -> None:
+    for _ in loop.run(10**6, on_sample=hook, max_samples=n):
+        pass
+
+
+def test_an_iteration_with_too_many_late_commands_is_not_learned_from():
+    loop, hook = _loop(late_at=range(6000, 6012), **{"ilc.max_bad_fraction": 0.002})   # 12 of 5000 > 0.2 %
+    _samples(loop, hook, 3 * 5000 + 1)
+    ctl = loop.controller
+    assert ctl.boundaries == 3 and ctl.unlearned_late == 1 and ctl.learned == 2
+    assert ctl.late_marks == 12
+
+
+def test_a_few_late_commands_leave_their_window_out_of_the_trace_and_the_iteration_learns():
+    loop, hook = _loop(late_at=(5200,), **{"ilc.max_bad_fraction": 0.002, "ilc.bad_window": 5})
+    _samples(loop, hook, 5210)
+    ilc = loop.controller.ilc
+    # the trace of iteration 2: samples 5000..5209, but not the 5 after the late command (bins 201..205)
+    missing = [j for j in range(ilc.n) if not ilc._seen[j]]
+    assert missing[:5] == [201, 202, 203, 204, 205] and len(missing) == ilc.n - (210 - 5)
+    _samples(loop, hook, 5000)
+    assert loop.controller.learned == 2 and loop.controller.unlearned_late == 0
+
+
+def test_deferred_update_equals_the_inline_update_of_the_same_trace_and_swaps_in_when_ready():
+    inline, hi = _loop()
+    jobs: list = []
+    deferred, hd = _loop(defer=jobs)
+    _samples(inline, hi, 5000 + 1)
+    _samples(deferred, hd, 5000 + 1)
+    ci, cd = inline.controller, deferred.controller
+    assert ci.learned == 1 and cd.learned == 0 and cd.update_pending and len(jobs) == 1
+    _samples(deferred, hd, 7)            # the worker is busy: the old signal plays, nothing is recorded
+    assert cd.swap_samples == 1 + 7 and not any(cd.ilc._seen)       # the index sample and 7 more
+    jobs.pop()()                         # the worker is done
+    _samples(deferred, hd, 1)
+    assert not cd.update_pending and cd.learned == 1 and cd.swap_samples_max == 8
+    assert cd.ilc.u == ci.ilc.u          # the same numbers as the inline update at the index
+
+
+def test_a_pending_update_is_dropped_by_a_reset_of_learning():
+    jobs: list = []
+    loop, hook = _loop(defer=jobs)
+    _samples(loop, hook, 5001)
+    loop.controller.reset_learning()
+    jobs.pop()()
+    _samples(loop, hook, 2)
+    assert loop.controller.learned == 0 and not any(loop.controller.ilc.u)
+
+
+def test_timing_log_takes_an_iteration_and_summarizes_it():
+    log = rt.TimingLog(capacity=10)
+    for i in range(12):
+        log.add(1e-6 * (i + 1))
+    log.late, log.missing = 2, 1
+    buf, n, late, missing = log.take()
+    assert (n, late, missing) == (10, 2, 1) and log.n == 0 and log.overflow == 0
+    s = rt.summarize(7, buf, n, late, missing)
+    assert s["iteration"] == 7 and s["max_us"] == pytest.approx(10.0) and s["p50_us"] == pytest.approx(5.5)
+    assert "-" in rt.format_timing(None) and " 2 " in rt.format_timing(s)
+    empty = rt.summarize(1, array("d"), 0, 0, 0)
+    assert math.isnan(empty["p99_us"])
+
+
+def test_clock_line_maps_stamps_to_the_earliest_arrivals():
+    line = rt.ClockLine(learn=10)
+    scale = 2.0                          # a simulator at rate factor 0.5
+    got = None
+    for k in range(100):
+        delay = 30e-6 if k % 7 else 5e-6
+        got = line.latched(k * 1e-4, 100.0 + scale * k * 1e-4 + delay)
+    assert line.scale == pytest.approx(scale, rel=0.05)     # from the first arrivals, their jitter in it
+    arrival = 100.0 + scale * 99e-4 + 30e-6
+    assert got == line.offset + line.scale * 99e-4 and arrival - 100e-6 < got <= arrival
+
+
+def test_os_setup_logs_each_refusal(monkeypatch):
+    from types import SimpleNamespace
+
+    from fts_control.ros import realtime
+
+    def refuse(*_a):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(realtime.os, "sched_setaffinity", refuse)
+    lines: list[str] = []
+    got = realtime.os_setup(SimpleNamespace(priority=50, cpu=0, mlock=False), lines.append)
+    assert got["fifo"] == 0 and got["cpu"] is None
+    assert any("SCHED_FIFO" in ln and "refused" in ln for ln in lines)
+    assert any("affinity" in ln and "refused" in ln for ln in lines)
