@@ -16,6 +16,8 @@ from fts_control.tools.experiment import run
 
 ITER = 3
 TIMEOUT = 600.0          # overall bound of a run: only a failure waits this long
+#: the simulated encoder's own error, nm rms: 1 nm white noise and the 1.2 nm quantum's q/sqrt(12)
+ENCODER_RMS_NM = math.hypot(1.0, 1.2 / math.sqrt(12.0))
 
 
 def offline(law: str, scenario: str = "nominal"):
@@ -50,8 +52,9 @@ def check_equal(got, ref, out):
         # the simulator's ground truth through DDS: the same samples, the same numbers
         assert g["e_rms_true_nm"] == pytest.approx(m.e_rms_nm, rel=1e-9), out
         assert g["e_max_true_nm"] == pytest.approx(m.e_max_nm, rel=1e-9), out
-        # the encoder adds its 1 nm noise and 1.2 nm steps: within 1 % of the truth here
-        assert g["e_rms_nm"] == pytest.approx(m.e_rms_nm, rel=0.01)
+        # the encoder adds its 1 nm noise and 1.2 nm steps (independent of the error: they add in quadrature,
+        # which matters at the few nm ILC-ASMC reaches by iteration 3 since issue 13)
+        assert g["e_rms_nm"] == pytest.approx(math.hypot(m.e_rms_nm, ENCODER_RMS_NM), rel=0.01)
     assert "   ! " not in out, out               # nothing lost, late or unlearned
 
 
