@@ -12,12 +12,67 @@ accepts it only while unconfigured, so the safety limits change only through a r
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Iterable
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from ..core import params as P
+
+
+def coerce(spec: P.Spec, value: Any) -> Any:
+    """``value`` in the ROS type of ``spec`` where that is exact, else ``value`` unchanged.
+
+    ``ros2 param set`` (and ``-p name:=value``) type a value by its YAML spelling: ``1200`` arrives as
+    an INTEGER and ``1.0e9`` (no sign in the exponent, YAML 1.1) as a STRING, both refused by ROS for a
+    DOUBLE parameter with a bare "wrong parameter type".  An integer, or a string that reads as a
+    finite number, is taken as the double it names; a whole double for an integer parameter as that
+    integer.  Everything else keeps its type, and the table's check then refuses it with the range.
+    """
+    if isinstance(value, bool):
+        return value
+    kind = spec.kind
+    if kind is float:
+        if isinstance(value, int):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                number = float(value.strip())
+            except ValueError:
+                return value
+            return number if math.isfinite(number) else value
+    elif kind is int and isinstance(value, float) and math.isfinite(value) and value == int(value):
+        return int(value)
+    elif kind is list and isinstance(value, (list, tuple)) and value and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value):
+        return [float(v) for v in value]
+    return value
+
+
+def _coerced(prm: Parameter) -> Parameter:
+    spec = P.SPEC_BY_NAME.get(prm.name)
+    if spec is None or prm.type_ == Parameter.Type.NOT_SET:
+        return prm
+    value = coerce(spec, prm.value)
+    if value is prm.value:
+        return prm
+    return Parameter(prm.name, value=value)
+
+
+def accept_numeric_spellings(node: Node) -> None:
+    """Take ``1200`` and ``1.0e9`` for a double (see :func:`coerce`): at start-up and in ``ros2 param set``.
+
+    The start-up overrides are coerced in place before they are declared (rclpy keeps them in
+    ``Node._parameter_overrides``); a set request through a pre-set callback, which runs before
+    ROS checks the type.
+    """
+    overrides = getattr(node, "_parameter_overrides", None)
+    if isinstance(overrides, dict):
+        for name, prm in list(overrides.items()):
+            overrides[name] = _coerced(prm)
+    node.add_pre_set_parameters_callback(lambda parameters: [_coerced(p) for p in parameters])
 
 
 def _descriptor(spec: P.Spec, reconfigurable: bool = False) -> ParameterDescriptor:
@@ -49,6 +104,7 @@ def declare_parameters(node: Node, roles: Iterable[str], errors: list[str] | Non
     roles = set(roles) | {"all"}
     values: dict[str, Any] = {}
     faults: list[str] = []
+    accept_numeric_spellings(node)
     for spec in P.SPECS:
         if spec.node not in roles:
             continue
