@@ -180,6 +180,10 @@ class Cell:
                                   "resend_timeout": resend_timeout, "safety.watchdog_timeout": watchdog_timeout}
         if self.time_base == "wall":
             common["safety.time_base"] = "wall"
+            if "realtime.deadline" in P.SPEC_BY_NAME:
+                # a lockstep cell over DDS answers in milliseconds: by a real-time drive's deadline (one sample)
+                # every command is late and no iteration is learned from; this cell is about the watchdog
+                common["realtime.deadline"] = P.SPEC_BY_NAME["realtime.deadline"].hi
         else:
             common["safety.liveness_timeout"] = liveness_timeout
         scenario_p = P.load(scenario)

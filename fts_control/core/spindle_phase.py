@@ -19,13 +19,16 @@ in a row that go on consistently from the jump are taken together (the stream re
 jumped: a restarted simulator, whose stamps start again at 0, is followed).
 
 Consistency (``tolerance`` given, issue 10): within the window, a message must also fit the stream
-it joins.  Its stamp must lie on the stream's grid (newest + a whole number of the stream's period:
-a lost message is fine, one 10 samples ahead is not), and its angle must be where the tracked
+it joins.  Its stamp must lie on the stream's grid (newest + a whole number of the stream's period,
+once two intervals in a row have confirmed it: a lost message is fine, one 10 samples ahead is
+not; before that the first interval stands in, and a message lost at the start cannot fix a period
+twice too long), and its angle must be where the tracked
 speed puts it: theta_m within ``tolerance`` of theta_n + omega dt for an omega between the newest
 message's and its own (a speed step between two messages, as a CNC's, lies in that band; a band
 wider than a quarter turn is no spindle's).  Else it is not taken (``rejected_inconsistent``): one
-peer's message neither moves the phase nor the period (``period_ns``: set by the first interval
-and by a followed jump only), so a receiver never waits for a message the fake made "due".
+peer's message neither moves the phase nor the period (``period_ns``: the first interval until two
+equal intervals in a row confirm one, then only a followed jump changes it), so a receiver never waits
+for a message the fake made "due".
 """
 from __future__ import annotations
 
@@ -60,6 +63,8 @@ class PhaseTracker:
         self.rejected_jump = 0          # implausible: more than the window ahead or behind, not (yet) followed
         self.rejected_inconsistent = 0  # within the window, but off the stream's grid or its angle (tolerance)
         self.period_ns = 0              # the stream's period (0: not known yet)
+        self.period_confirmed = False   # two equal intervals in a row gave it (then the grid is checked)
+        self._last_interval = 0
         self._run: list[tuple[int, float, float]] = []
         self.set_plausibility(window_ns, follow)
 
@@ -103,8 +108,7 @@ class PhaseTracker:
                 if self._run:
                     self._run.clear()
                     self.jumps.forget()
-                if not self.period_ns or self.tolerance == INF:    # (no consistency check: every interval)
-                    self.period_ns = t_ns - newest
+                self._note_interval(t_ns - newest)
                 self._append(theta, omega, t_ns)
                 return ACCEPTED
             if newest - self.window_ns <= t_ns <= newest:
@@ -130,16 +134,28 @@ class PhaseTracker:
             self._hist.clear()
         for t, th, w in run:
             self._append(th, w, t)
-        # the followed stream's own period (a restarted drive may publish at another rate)
-        self.period_ns = run[-1][0] - run[-2][0] if len(run) > 1 else 0
+        # the followed stream's own period (a restarted drive may publish at another rate), to be confirmed
+        self.period_ns = self._last_interval = run[-1][0] - run[-2][0] if len(run) > 1 else 0
+        self.period_confirmed = False
         run.clear()
         return FOLLOWED
+
+    def _note_interval(self, iv: int) -> None:
+        """The interval before a message taken: the period until confirmed; confirmed by two equal in a row."""
+        if self.tolerance == INF:           # no consistency check: every interval is the period (as before)
+            self.period_ns = iv
+        elif not self.period_confirmed:
+            if iv == self._last_interval:
+                self.period_ns, self.period_confirmed = iv, True
+            elif not self.period_ns:
+                self.period_ns = iv
+        self._last_interval = iv
 
     def _consistent(self, theta: float, omega: float, t_ns: int) -> bool:
         """On the stream's grid, and the angle where a speed between the newest message's and this one's puts it."""
         t0, th0, w0, _ = self._hist[-1]
         p = self.period_ns
-        if p and (t_ns - t0) % p:
+        if self.period_confirmed and (t_ns - t0) % p:
             return False                    # off the grid: not the drive's stamp
         if not (math.isfinite(theta) and math.isfinite(omega) and math.isfinite(th0) and math.isfinite(w0)):
             return True                     # a bad value is passed on: the receiver's guard rejects it

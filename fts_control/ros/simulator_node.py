@@ -252,7 +252,8 @@ class SimulatorNode(Node):
             return self._refuse(who, "not one of lockstep.acknowledger_nodes")
         if gid is not None:
             owner = self._ack_owner.get(gid)
-            if owner is None:
+            if owner is None or "_UNKNOWN_" in owner:
+                # not yet named in the graph (the endpoint is discovered before its node's info): look again
                 now = time.monotonic()
                 if now - self._ack_lookup_at >= 0.05:
                     self._ack_lookup_at = now

@@ -92,8 +92,27 @@ def test_a_restart_is_followed_and_brings_its_own_period():
     for k in range(1000, 1020):
         tr.update(*phase(k))
     got = [tr.update((W * k * 2 * PHASE * 1e-9) % TWO_PI, W, k * 2 * PHASE) for k in range(FOLLOW)]   # 100 Hz now
-    assert got[-1] == FOLLOWED and tr.period_ns == 2 * PHASE
+    assert got[-1] == FOLLOWED and tr.period_ns == 2 * PHASE and not tr.period_confirmed
     assert tr.update((W * FOLLOW * 2 * PHASE * 1e-9) % TWO_PI, W, FOLLOW * 2 * PHASE) == ACCEPTED
+    assert tr.period_confirmed and tr.period_ns == 2 * PHASE
+
+
+def test_a_message_lost_at_the_start_does_not_fix_a_period_twice_too_long():
+    """The reader matched late and lost the stream's second message: the first interval is two periods; it
+    stands in until two equal intervals confirm the period, and the drive's messages are all taken."""
+    tr = tracker()
+    assert tr.update(*phase(0)) == ACCEPTED and tr.update(*phase(2)) == ACCEPTED
+    assert tr.period_ns == 2 * PHASE and not tr.period_confirmed
+    assert [tr.update(*phase(k)) for k in range(3, 10)] == [ACCEPTED] * 7
+    assert tr.period_ns == PHASE and tr.period_confirmed and tr.rejected_inconsistent == 0
+
+
+def test_a_fake_before_the_period_is_confirmed_is_still_judged_by_its_angle():
+    tr = tracker()
+    tr.update(*phase(0))
+    tr.update(*phase(1))
+    assert tr.update(1.0 + phase(1)[0], W, PHASE + 10 * NS) == REJECTED       # 1 rad off
+    assert tr.update(*phase(2)) == ACCEPTED and tr.period_confirmed and tr.period_ns == PHASE
 
 
 def test_the_default_tracker_checks_nothing_and_follows_every_interval():
