@@ -259,6 +259,8 @@ class SimulatorNode(Node):
                     self._ack_lookup_at = now
                     self._ack_owner = self._progress_publishers()
                     owner = self._ack_owner.get(gid)
+            if owner is None or "_UNKNOWN_" in owner:
+                return False        # not named in the graph yet: not counted as a refusal (an acknowledger repeats)
             if owner != name:
                 # (an acknowledger's first message may come before the graph names it: it repeats -1)
                 return self._refuse(who, f"its publisher is {'node ' + owner if owner else 'not in the graph'}")
