@@ -482,12 +482,7 @@ def _run(node, a: argparse.Namespace, cfg: ident.SweepConfig, ns: str) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     elapsed = time.perf_counter() - t0
-    print(f"fit ({fit.points_used} points, {fit.band_hz[0]:.4g}-{fit.band_hz[1]:.4g} Hz): "
-          f"a1 = {fit.a1:.6g} 1/s^2, a2 = {fit.a2:.6g} 1/s, b = {fit.b:.6g} m/(V s^2) "
-          f"[{fit.b * 1e6:.6g} um/(V s^2)]")
-    print(f"    f_n = {fit.f_n_hz:.5g} Hz, zeta = {fit.zeta:.4g}, dc gain = {fit.dc_gain * 1e6:.5g} um/V, "
-          f"dead time = {fit.delay_samples:.3f} samples ({'estimated' if fit.delay_estimated else 'given'}), "
-          f"residual = {fit.residual:.3g}")
+    ident.print_fit(fit)
     if modes is not None:
         print("resonances above the fit: " + (", ".join(f"{r.freq_hz:.1f} Hz (zeta {r.zeta:.4f})" for r in modes)
                                               or "none"))

@@ -690,6 +690,16 @@ def commission_offline(p: Mapping[str, Any], low: SweepConfig = COMMISSION_SWEEP
 # ---------------------------------------------------------------------------
 # command line
 # ---------------------------------------------------------------------------
+def print_fit(fit: "Fit") -> None:
+    """The fitted model on two console lines (offline and over ROS alike)."""
+    print(f"fit ({fit.points_used} points, {fit.band_hz[0]:.4g}-{fit.band_hz[1]:.4g} Hz): "
+          f"a1 = {fit.a1:.6g} 1/s^2, a2 = {fit.a2:.6g} 1/s, b = {fit.b:.6g} m/(V s^2) "
+          f"[{fit.b * 1e6:.6g} um/(V s^2)]")
+    print(f"    f_n = {fit.f_n_hz:.5g} Hz, zeta = {fit.zeta:.4g}, dc gain = {fit.dc_gain * 1e6:.5g} um/V, "
+          f"dead time = {fit.delay_samples:.3f} samples ({'estimated' if fit.delay_estimated else 'given'}), "
+          f"residual = {fit.residual:.3g}")
+
+
 def _wrap(text: str, width: int = 110) -> str:
     import textwrap  # noqa: WPS433
     return "\n".join(textwrap.wrap(text, width))
@@ -796,12 +806,7 @@ def main(argv: list[str] | None = None) -> int:
     from fts_sim.plant import FtsPlant  # noqa: WPS433 - the true plant, known offline only
     true = FtsPlant(p).model
     err = {k: 100.0 * (getattr(fit, k) / getattr(true, k) - 1.0) for k in ("a1", "a2", "b")}
-    print(f"fit ({fit.points_used} points, {fit.band_hz[0]:.4g}-{fit.band_hz[1]:.4g} Hz): "
-          f"a1 = {fit.a1:.6g} 1/s^2, a2 = {fit.a2:.6g} 1/s, b = {fit.b:.6g} m/(V s^2) "
-          f"[{fit.b * 1e6:.6g} um/(V s^2)]")
-    print(f"    f_n = {fit.f_n_hz:.5g} Hz, zeta = {fit.zeta:.4g}, dc gain = {fit.dc_gain * 1e6:.5g} um/V, "
-          f"dead time = {fit.delay_samples:.3f} samples ({'estimated' if fit.delay_estimated else 'given'}), "
-          f"residual = {fit.residual:.3g}")
+    print_fit(fit)
     print(f"true plant: a1 = {true.a1:.6g}, a2 = {true.a2:.6g}, b = {true.b:.6g}, "
           f"f_n = {true.natural_frequency_hz:.5g} Hz; error a1 {err['a1']:+.3f} %, a2 {err['a2']:+.3f} %, "
           f"b {err['b']:+.3f} %")
