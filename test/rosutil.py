@@ -46,6 +46,13 @@ def stop(*procs: subprocess.Popen, timeout: float = 10.0) -> list[int]:
     return codes
 
 
+def metrics_reader(args: list[str], readers: int = 1) -> list[str]:
+    """A cell's arguments with its supervisor waiting for ``readers`` metrics subscribers (the probe's): a
+    short composed run neither starts before the probe is matched nor ends before it has every iteration."""
+    ros = ["-p", f"metrics_readers:={readers}"]
+    return args + ros if "--ros-args" in args else args + ["--ros-args"] + ros
+
+
 class Probe:
     """An rclpy context + node in the test process, on the test's domain."""
 

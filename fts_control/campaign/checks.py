@@ -330,7 +330,9 @@ def latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple
         r.kept["learning_not_judged"] = f"{resets} host stalls > {stall_timeout:g} s cut every iteration"
     sup_check(cell, r, "learning resumes after the reset", learned(d4) > learned0 or stalled_out,
               f"{learned0} -> {learned(d4)}, state {state(d4)} {(d4 or {}).get('fault_reason', '')}, "
-              f"faults {(d4 or {}).get('faults')}")
+              f"faults {(d4 or {}).get('faults')}, boundaries {(d4 or {}).get('boundaries')}, skipped "
+              f"{(d4 or {}).get('skipped_boundaries')} ({(d4 or {}).get('last_skip', '')}), unlearned late "
+              f"{(d4 or {}).get('unlearned_late_iterations')}, {time.monotonic() - t_reset:.1f} s after the reset")
     r.check("control resumes (the output leaves the safe voltage)",
             any(u != safe for u in h.mon.u[i_reset:]))
     r.kept.update(fault_reason=reason, learned_before=learned0, learned_while_faulted=learned(d2),

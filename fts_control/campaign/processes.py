@@ -181,9 +181,10 @@ class Cell:
         if self.time_base == "wall":
             common["safety.time_base"] = "wall"
             if "realtime.deadline" in P.SPEC_BY_NAME:
-                # a lockstep cell over DDS answers in milliseconds: by a real-time drive's deadline (one sample)
-                # every command is late and no iteration is learned from; this cell is about the watchdog
-                common["realtime.deadline"] = P.SPEC_BY_NAME["realtime.deadline"].hi
+                # a lockstep cell runs at its transport's pace, not its stamps': a command's lateness against
+                # them means nothing (with the largest deadline, 1 s, the 1 s stop made every later command
+                # "late" and learning never resumed); this cell is about the watchdog: no marks
+                common["realtime.deadline"] = 0.0
         else:
             common["safety.liveness_timeout"] = liveness_timeout
         scenario_p = P.load(scenario)

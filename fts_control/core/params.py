@@ -250,8 +250,9 @@ SPECS: tuple[Spec, ...] = (
        0.0, 0.1, node="controller"),
     # --- real time (issue 12): the free-running loop, per-sample marks, timing --------------------------
     _s("realtime.deadline", 1e-4, "a command that leaves the controller later than this after its sample was "
-       "latched (its stamp) misses the drive's next latch: marked late, per sample, s (one sample period)",
-       1e-6, 1.0, node="controller"),
+       "latched (its stamp) misses the drive's next latch: marked late, per sample, s (one sample period); "
+       "0 = no marks (a cell whose pace is not its stamps': lockstep with the wall-clock watchdog)",
+       0.0, 1.0, node="controller"),
     _s("ilc.max_bad_fraction", 0.002, "an iteration in which more than this fraction of the samples had a late "
        "command (the controller's own measure) is not learned from (counted, WARN); below it the late samples' "
        "errors are left out of the trace (interpolated)", 0.0, 1.0, node="controller"),
@@ -290,6 +291,9 @@ SPECS: tuple[Spec, ...] = (
     _s("extra_subscribers", 0, "start waits for this many more subscribers of the cell's per-sample topics "
        "(a recorder: ros2 bag record, fts_control.ros.bag_record) beyond expect_subscribers", 0, 100,
        node="simulator"),
+    _s("clock_readers", 0, "start waits for this many subscribers of `clock` (use_sim_time nodes that must follow "
+       "the cell from its first sample), and the simulator leaves only once they have its last clock", 0, 100,
+       node="simulator"),
     _s("lockstep.ack_window", 1000, "lockstep: the simulator runs at most this many samples ahead of the slowest "
        "acknowledger on `progress` (below the sample queues' depth and one revolution); 0 = no credit "
        "(a lagging reader may lose samples)", 0, 9000, node="simulator"),
@@ -321,6 +325,10 @@ SPECS: tuple[Spec, ...] = (
        "speed (between the newest message's and its own) puts it; else dropped, counted "
        "(phase_rejected_inconsistent), rad", 1e-9, 3.14, node=CS),
     _s("iterations", 10, "supervisor: iterations in the run (0 = unlimited)", 0, 10**9, node="supervisor"),
+    _s("metrics_readers", 0, "supervisor: the run starts only once this many subscribers of `metrics` are "
+       "matched, and the supervisor leaves only once they have every iteration's metrics (a CNC coordinator, "
+       "a test probe: none misses an iteration of a short run); the wait is bounded by the simulator's "
+       "start_timeout", 0, 100, node="supervisor"),
     _s("on_done", "stop", "supervisor after the last iteration or on convergence: stop the run, freeze "
        "learning, or continue", choices=("stop", "freeze", "continue"), node="supervisor"),
     _s("convergence_rms_nm", 0.0, "supervisor: converged when e_rms changes by less than this over "

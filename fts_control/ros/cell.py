@@ -61,7 +61,7 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
 
     from . import inline_loop, process
     from .controller_node import ControllerNode, autostart
-    from .simulator_node import SimulatorNode, wait_for_peers
+    from .simulator_node import SimulatorNode, deliver_clock, wait_for_peers
     from .supervisor_node import SupervisorNode
 
     rclpy.init(args=["fts_cell"] + args)
@@ -109,6 +109,8 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
             return 0
         for _ in range(10):
             ex.spin_once(timeout_sec=0.005)
+        deliver_clock(sim)
+        sup.deliver_metrics()
         if report is not None:              # per iteration: (e_rms nm, true e_rms nm) as in the table
             report["e_rms_nm"] = [[m.e_rms_nm, mt.e_rms_nm if mt else None] for m, mt in sup.results]
             report.setdefault("samples", sim.plant.k)

@@ -375,7 +375,7 @@ class ControllerNode(LifecycleNode):
                 return
         lat = t_out - latched
         tl.add(lat)
-        if lat > self._deadline:
+        if lat > self._deadline > 0.0:
             tl.late += 1
             self.late_commands += 1
             self.core.mark_late()
@@ -580,6 +580,8 @@ class ControllerNode(LifecycleNode):
         mono = time.monotonic()
         now = mono if self._wall else (self._last_t_ns * 1e-9 + mono - self._last_wall if self.samples else None)
         response.success = self.safe.reset_fault(now)
+        if response.success:
+            self._clock_line.reset()         # the stream stood: the latch times are learned again
         response.message = (f"fault reset ({reason})" if response.success
                             else f"refused: {self.safe.last_refusal}" + (f" (fault: {reason})" if reason else ""))
         self.get_logger().warning(response.message)
@@ -653,7 +655,7 @@ class ControllerNode(LifecycleNode):
         c = self.core
         out: dict = {"late_commands": self.late_commands, "late_iterations": self.late_iterations,
                      "unlearned_late_iterations": c.unlearned_late, "ilc_swap_samples_max": c.swap_samples_max,
-                     "ilc_deferred": c.defer is not None}
+                     "ilc_deferred": c.defer is not None, "clock_line_restarts": self._clock_line.restarts}
         if self.timing_done:
             t = self.timing_done[max(self.timing_done)]
             out.update({f"timing.{k}": (f"{t[k]:.1f}" if isinstance(t[k], float) else t[k])

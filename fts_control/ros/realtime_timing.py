@@ -106,18 +106,37 @@ class ClockLine:
     The first ``learn`` samples give the scale (host seconds per stamp second: 1 on a rig, 1 /
     rate_factor for a slowed simulator); from then on the offset is the running minimum of
     ``arrival - scale * stamp``.  None until the scale is known.
+
+    The line holds for one unbroken stream only: a stamp that goes back (a restarted drive) and
+    :meth:`reset` (the controller's fault reset: the stream stood for the fault's length, and a
+    cell paced by its transport, lockstep, does not keep its stamps on the host clock) start it
+    again; without that, every later command measured seconds late and no iteration was learned
+    from again (counted in ``restarts``).
     """
 
-    __slots__ = ("learn", "_n", "_t0", "_s0", "scale", "offset")
+    __slots__ = ("learn", "_n", "_t0", "_s0", "_last", "scale", "offset", "restarts")
 
     def __init__(self, learn: int = 2000) -> None:
         self.learn = learn
+        self.restarts = 0
+        self._start()
+
+    def _start(self) -> None:
         self._n = 0
         self._t0 = self._s0 = 0.0
+        self._last = -math.inf
         self.scale = 0.0
         self.offset = math.inf
 
+    def reset(self) -> None:
+        """Learn the line again from the next sample on."""
+        self.restarts += 1
+        self._start()
+
     def latched(self, stamp_s: float, arrival_s: float) -> float | None:
+        if stamp_s < self._last:
+            self.reset()                 # a new stream: its own line
+        self._last = stamp_s
         n = self._n
         if n == 0:
             self._t0, self._s0 = arrival_s, stamp_s

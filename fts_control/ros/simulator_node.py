@@ -28,6 +28,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -519,6 +520,8 @@ def peers_ready(node: SimulatorNode, others: int = 0) -> bool:
         node.take_progress()                 # the ready (-1) acknowledgers: the inline loop takes them from the start
     if node.pub_enc.get_subscription_count() < n:
         return False
+    if node.pub_clock.get_subscription_count() < node.p["clock_readers"]:
+        return False
     if node.spindle_source:
         if node.pub_spindle.get_subscription_count() < (node.p["spindle.readers"] or n):
             return False
@@ -564,7 +567,18 @@ def _wait_for_peers(node: SimulatorNode, ex) -> int | None:
     return None
 
 
+def deliver_clock(node: SimulatorNode, timeout: float = 10.0) -> bool:
+    """Before leaving: the ``clock_readers`` asked for have the last clock (reliable, acknowledged)."""
+    if not node.p["clock_readers"]:
+        return True
+    ok = node.pub_clock.wait_for_all_acked(Duration(seconds=timeout))
+    if not ok:
+        node.get_logger().warning(f"the last clock not acknowledged by every reader within {timeout:g} s")
+    return ok
+
+
 def _report(node: SimulatorNode, ex) -> None:
+    deliver_clock(node)
     node.publish_diagnostics()
     node.get_logger().info(f"done: {node.plant.k} samples, {node.rate():.0f} samples/s, "
                            f"{node.missing_commands} missing, {node.late_commands} late, "

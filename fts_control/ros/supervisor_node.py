@@ -19,7 +19,8 @@
   (every ``lockstep.ack_every`` samples, and whenever it has caught up), so the simulator
   never runs more than ``lockstep.ack_window`` samples ahead of it: a lagging supervisor
   slows the cell instead of losing samples.  It says ``-1`` (ready) until its first sample
-  and ``-2`` when it leaves.
+  (only once ``metrics_readers`` subscribers of ``metrics`` are matched: they see the whole run, and it
+  leaves only once they acknowledged the last metrics) and ``-2`` when it leaves.
 * Nothing is lost silently: an iteration with lost samples, samples without phase or late
   phase messages, and a boundary the controller reports it did not learn (its
   ``/diagnostics``) get a ``!`` line under their row of the table, a WARN log line and WARN
@@ -38,6 +39,7 @@ from typing import Any
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -126,7 +128,8 @@ class SupervisorNode(Node):
         self._boundary = JointState(name=["iteration", "revolution", "learn"], position=[0.0, 0.0, 1.0])
         self._metrics = JointState(name=list(METRIC_FIELDS), position=[0.0] * len(METRIC_FIELDS))
         self.announce(0, 0, 0)        # arms the first boundary
-        self.ack(-1)                  # ready (repeated until the first sample: see tick)
+        self.metrics_readers = self.p["metrics_readers"]
+        self.say_ready()              # (repeated until the first sample: see tick)
         if self.print_table:
             print(header() + f" {'true e_max':>10} {'true e_rms':>10}" + (TIMING_HEADER if timing_columns else ""),
                   flush=True)
@@ -149,6 +152,20 @@ class SupervisorNode(Node):
         if k >= 0:
             self._acked_k = k
 
+    def say_ready(self) -> None:
+        """Ready (-1) on `progress` once the ``metrics_readers`` asked for are matched (the run waits)."""
+        if self.pub_metrics.get_subscription_count() >= self.metrics_readers:
+            self.ack(-1)
+
+    def deliver_metrics(self, timeout: float = 10.0) -> bool:
+        """Before leaving: the ``metrics_readers`` have every iteration's metrics (reliable, acknowledged)."""
+        if not self.metrics_readers:
+            return True
+        ok = self.pub_metrics.wait_for_all_acked(Duration(seconds=timeout))
+        if not ok:
+            self.get_logger().warning(f"metrics not acknowledged by every reader within {timeout:g} s")
+        return ok
+
     def tick(self, now: float) -> float | None:
         """Acknowledge what was taken since the last acknowledgement once the loop is idle (or say ready)."""
         if self.finished:
@@ -156,7 +173,8 @@ class SupervisorNode(Node):
         k = self._k_prev
         if k < 0:
             if now - self._ack_wall >= 0.1:
-                self.ack(-1)
+                self.say_ready()
+                self._ack_wall = now
             return 0.1
         if k > self._acked_k and now - self._ack_wall >= 0.02:
             self.ack(k)
@@ -383,6 +401,7 @@ class SupervisorNode(Node):
 
 
 def _flush(node: SupervisorNode, ex) -> None:
+    node.deliver_metrics()
     node.ack(-2)                  # leaving: the simulator no longer waits for this one
     for _ in range(20):           # let the last messages go out
         if not rclpy.ok():

@@ -8,7 +8,7 @@ timeout, never a fixed window of wall time: a busy machine only makes them slowe
 import math
 
 import pytest
-from rosutil import Probe, isolated_env, start, stop
+from rosutil import Probe, isolated_env, metrics_reader, start, stop
 
 from fts_control.bench.lockstep_load import offline_as_cell
 from fts_control.core import params as P
@@ -32,7 +32,8 @@ def offline_with_phase_messages(law: str, **overrides):
 def run_cell(env, extra, namespace="axis_z", timeout=TIMEOUT):
     probe = Probe(env)
     got = probe.metrics(namespace)
-    cell = start("fts_control.ros.cell", ["--iterations", str(ITER), "--namespace", namespace] + extra, env)
+    cell = start("fts_control.ros.cell", metrics_reader(["--iterations", str(ITER), "--namespace", namespace]
+                                                        + extra), env)
     try:
         # the event: the last iteration's metrics, or the cell ending (then the latched metrics still come)
         probe.spin_until(lambda: len(got) >= ITER or cell.poll() is not None, timeout)
@@ -115,7 +116,7 @@ def test_tool_path_switched_at_a_boundary_and_back():
     probe = Probe(env)
     got = probe.metrics("axis_t")
     pub = probe.node.create_publisher(String, "/axis_t/tool_path", qos.QOS_LATCHED)
-    cell = start("fts_control.ros.cell", ["--iterations", "10", "--namespace", "axis_t"], env)
+    cell = start("fts_control.ros.cell", metrics_reader(["--iterations", "10", "--namespace", "axis_t"]), env)
     try:
         assert probe.spin_until(lambda: 3 in got, TIMEOUT), cell.stdout
         pub.publish(String(data="kind: harmonics\nharmonic_orders: [10.0, 30.0]\n"
@@ -144,7 +145,7 @@ def test_parameters_and_services_answer_during_a_run():
     env = isolated_env()
     probe = Probe(env)
     got = probe.metrics("axis_p")
-    cell = start("fts_control.ros.cell", ["--iterations", "8", "--namespace", "axis_p"], env)
+    cell = start("fts_control.ros.cell", metrics_reader(["--iterations", "8", "--namespace", "axis_p"]), env)
     try:
         assert probe.spin_until(lambda: 2 in got, TIMEOUT)
         req = SetParameters.Request(parameters=[Parameter(name="smc.k_n", value=ParameterValue(

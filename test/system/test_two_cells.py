@@ -41,18 +41,20 @@ def test_two_axes_on_one_spindle_track_as_offline(tmp_path):
     x_file = _yaml(tmp_path / "x_axis.yaml", X_PATH)
     # a starved test host (2 cores shared with other runs) can hold one process for seconds while the other
     # axis starts: the liveness watchdog is not what this test is about
-    slow = _yaml(tmp_path / "slow_host.yaml", {"safety.liveness_timeout": 60.0})
+    # axis; and each supervisor waits for the probe's metrics subscription (a short run neither starts before
+    # the probe is matched nor ends before it has every iteration)
+    slow = _yaml(tmp_path / "slow_host.yaml", {"safety.liveness_timeout": 60.0, "metrics_readers": 1})
     probe = Probe(env)
     got = {ns: probe.metrics(ns) for ns in two_axes.AXES}
     machine = start("fts_control.ros.two_axes", ["--iterations", str(ITER), "--params-file", slow,
                                                  "--x-params-file", x_file], env)
-    spindle_publishers = []
+    spindle_publishers = [0, 0]          # the most the probe's graph showed while the machine ran
     try:
         def both_done():
-            if not spindle_publishers and all(got.values()):     # both axes running: who publishes the phase
-                spindle_publishers.append(probe.node.count_publishers(two_axes.SPINDLE_TOPIC))
-                spindle_publishers.append(sum(probe.node.count_publishers(f"/{ns}/spindle")
-                                              for ns in two_axes.AXES))
+            if machine.poll() is None:      # who publishes the phase: the machine's, and per axis
+                seen = [probe.node.count_publishers(two_axes.SPINDLE_TOPIC),
+                        sum(probe.node.count_publishers(f"/{ns}/spindle") for ns in two_axes.AXES)]
+                spindle_publishers[:] = [max(a, b) for a, b in zip(spindle_publishers, seen)]
             return all(len(g) >= ITER for g in got.values()) or machine.poll() is not None
         probe.spin_until(both_done, TIMEOUT)
         probe.spin_until(lambda: all(len(g) >= ITER for g in got.values()), 60.0)
@@ -95,18 +97,19 @@ def test_each_cell_has_its_own_clock_and_a_sim_time_node_sees_only_its_own():
     nodes = {ns: _sim_time_node(probe, ns) for ns in ("c_long", "c_short")}
     iters = {"c_long": 3, "c_short": 1}
     readings = {ns: [] for ns in nodes}
-    cells = [start("fts_control.ros.cell", ["--iterations", str(n), "--namespace", ns, "--controller", "pid"], env)
+    # each simulator waits for its sim-time node's clock subscription and leaves once it has the last clock
+    cells = [start("fts_control.ros.cell", ["--iterations", str(n), "--namespace", ns, "--controller", "pid",
+                                            "--ros-args", "-p", "clock_readers:=1"], env)
              for ns, n in iters.items()]
-    counts = []
+    counts = {t: 0 for t in ("/clock", "/c_long/clock", "/c_short/clock")}   # the most the graph showed
     try:
         def read():
             for ns, n in nodes.items():
                 t = n.get_clock().now().nanoseconds
                 if t and (not readings[ns] or readings[ns][-1] != t):
                     readings[ns].append(t)
-            if not counts and all(readings.values()):
-                counts.append({t: probe.node.count_publishers(t) for t in ("/clock", "/c_long/clock",
-                                                                           "/c_short/clock")})
+            for t in counts:
+                counts[t] = max(counts[t], probe.node.count_publishers(t))
             return all(c.poll() is not None for c in cells)
         assert probe.spin_until(read, TIMEOUT)
         outs = [c.communicate(timeout=60)[0] for c in cells]
@@ -119,7 +122,7 @@ def test_each_cell_has_its_own_clock_and_a_sim_time_node_sees_only_its_own():
             n.destroy_node()
         probe.close()
     assert all(c.returncode == 0 for c in cells), outs
-    assert counts == [{"/clock": 0, "/c_long/clock": 1, "/c_short/clock": 1}], counts
+    assert counts == {"/clock": 0, "/c_long/clock": 1, "/c_short/clock": 1}, counts
     for ns, r in readings.items():
         assert r == sorted(r), (ns, "sim time stepped back: two clocks interleaved")
     # each ends at its own cell's end: n revolutions of 0.5 s, and at most the lockstep window (1000 samples,

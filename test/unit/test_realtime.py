@@ -141,6 +141,25 @@ def test_clock_line_maps_stamps_to_the_earliest_arrivals():
     assert got == line.offset + line.scale * 99e-4 and arrival - 100e-6 < got <= arrival
 
 
+def test_clock_line_starts_again_for_a_new_stream_and_after_a_reset():
+    """A restarted drive (stamps back to 0) and a stream that stood (a fault reset): without a new line every
+    later command measured seconds late, and no iteration was learned from again."""
+    line = rt.ClockLine(learn=10)
+    for k in range(50):
+        line.latched(5.0 + k * 1e-4, 100.0 + k * 1e-4)
+    # the drive restarts its stamps 3 s later: the old line would put these latches 5 s in the past
+    assert line.latched(0.0, 103.0) is None and line.restarts == 1
+    for k in range(1, 50):
+        got = line.latched(k * 1e-4, 103.0 + k * 1e-4)
+    assert got == pytest.approx(103.0 + 49e-4, abs=1e-9)
+    # the stream stood 2 s (a stale fault) and goes on from the next stamp: reset, then the host's new offset
+    line.reset()
+    assert line.restarts == 2
+    for k in range(50, 100):
+        got = line.latched(k * 1e-4, 105.0 + k * 1e-4)
+    assert got == pytest.approx(105.0 + 99e-4, abs=1e-9)
+
+
 def test_os_setup_logs_each_refusal(monkeypatch):
     from types import SimpleNamespace
 
