@@ -91,6 +91,11 @@ def os_setup(cfg: RealtimeConfig, log: Callable[[str], None], priority: int | No
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
             got["fifo"] = prio
+            share = rt_throttle()
+            if share is not None and priority is None:          # (the hot thread's setup)
+                log(f"realtime: the kernel runs SCHED_FIFO threads at most {share:.0%} of each second "
+                    f"(kernel.sched_rt_runtime_us): the hot loop's spin is cut to stay below it (a dedicated "
+                    f"core: sysctl kernel.sched_rt_runtime_us=-1)")
         except (OSError, AttributeError) as exc:
             log(f"realtime: SCHED_FIFO priority {prio} refused ({exc}; needs CAP_SYS_NICE or an rtprio limit): "
                 "ordinary scheduling, expect late samples under load")
@@ -106,6 +111,61 @@ def os_setup(cfg: RealtimeConfig, log: Callable[[str], None], priority: int | No
         except (OSError, AttributeError) as exc:
             log(f"realtime: mlockall unavailable ({exc})")
     return got
+
+
+RT_SYSCTL = ("/proc/sys/kernel/sched_rt_runtime_us", "/proc/sys/kernel/sched_rt_period_us")
+
+
+def rt_throttle() -> float | None:
+    """The share of each period the kernel lets SCHED_FIFO threads run (``kernel.sched_rt_runtime_us`` /
+    ``sched_rt_period_us``: 0.95 by default); None: no throttling (-1) or not readable."""
+    try:
+        runtime, period = (int(open(f).read()) for f in RT_SYSCTL)
+    except (OSError, ValueError):
+        return None
+    return None if runtime < 0 or period <= 0 else runtime / period
+
+
+class DutyGovernor:
+    """Keeps the hot thread's CPU share under the kernel's RT throttle by shortening its spin.
+
+    Measured here (kernel.sched_rt_runtime_us 950000): a SCHED_FIFO thread busy more than 95 % of each
+    second is stopped for 48-54 ms once a second (500 samples missed at 10 kHz); at 70 % it never is.
+    The hot loop sleeps until ``spin`` before each latch and spins the rest; with ~55 us of work a
+    sample, a 40 us spin is 95 %.  Every ``window`` s the governor compares the thread's CPU time with
+    the wall time: above ``budget`` it halves the spin (a sample may then wake a few tens of us late:
+    a late command, marked, not a 50 ms blackout); below ``budget`` - 0.05 it restores it gradually.
+    ``budget`` None (no throttle): the spin is left alone.
+    """
+
+    __slots__ = ("spin_max", "spin", "budget", "window", "_t", "_cpu", "_clock", "_cpu_clock", "cuts")
+
+    def __init__(self, spin: float, budget: float | None, window: float = 0.1,
+                 clock: Callable[[], float] = time.monotonic,
+                 cpu_clock: Callable[[], float] = time.thread_time) -> None:
+        self.spin_max = self.spin = float(spin)
+        self.budget, self.window = budget, float(window)
+        self._clock, self._cpu_clock = clock, cpu_clock
+        self._t, self._cpu = clock(), cpu_clock()
+        self.cuts = 0
+
+    def update(self) -> float:
+        """The spin to use now (call once a sample; looks at the clocks once a window)."""
+        if self.budget is None:
+            return self.spin
+        t = self._clock()
+        dt = t - self._t
+        if dt < self.window:
+            return self.spin
+        cpu = self._cpu_clock()
+        duty = (cpu - self._cpu) / dt
+        self._t, self._cpu = t, cpu
+        if duty > self.budget:
+            self.spin *= 0.5
+            self.cuts += 1
+        elif duty < self.budget - 0.05 and self.spin < self.spin_max:
+            self.spin = min(self.spin_max, self.spin + 0.1 * self.spin_max)
+        return self.spin
 
 
 def ordinary_scheduling() -> None:
@@ -319,7 +379,9 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
         f"cpu {applied['cpu'] or 'any'}, mlockall {'on' if applied['mlock'] else 'off'}, "
         f"ILC update {'on the slow thread' if core is not None and core.defer else 'inline'}")
     slow.start()
-    spin = cfg.spin_time
+    share = rt_throttle()
+    # the kernel's RT throttle minus a margin for the slow thread's FIFO time on the same CPU
+    governor = DutyGovernor(cfg.spin_time, None if share is None or not applied["fifo"] else share - 0.1)
     loop_errors = 0
     seen_boundaries = core.boundaries if core is not None else 0
     work = array("d", bytes(8 * WORK_LOG))   # host time of each service call (the per-sample cost), first samples
@@ -332,7 +394,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             nxt = drive.next_latch()
             if nxt is None:
                 break
-            wait_until(nxt, spin)
+            wait_until(nxt, governor.update())
             if DEBUG is not None and time.monotonic() - nxt > 0.002:
                 DEBUG.append(("late wake", "", nxt, time.monotonic() - nxt))
             with lock:
@@ -379,4 +441,5 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             "unlearned_late_iterations": core.unlearned_late if core is not None else 0,
             "controller_faults": ctl.safe.faults if ctl.safe is not None else 0,
             "fault_reason": ctl.safe.fault_reason if ctl.safe is not None else "",
-            "ilc_swap_samples_max": core.swap_samples_max if core is not None else 0}
+            "ilc_swap_samples_max": core.swap_samples_max if core is not None else 0,
+            "rt_throttle": share, "spin_cuts": governor.cuts, "spin_us_end": governor.spin * 1e6}

@@ -160,6 +160,33 @@ def test_clock_line_starts_again_for_a_new_stream_and_after_a_reset():
     assert got == pytest.approx(105.0 + 99e-4, abs=1e-9)
 
 
+def test_duty_governor_cuts_the_spin_above_the_rt_budget_and_restores_it_below():
+    """The kernel stops a FIFO thread busy > 95 % of a second for ~50 ms: the spin is what the loop can give up."""
+    from fts_control.ros.realtime import DutyGovernor
+    t, cpu = [0.0], [0.0]
+    g = DutyGovernor(40e-6, 0.85, window=0.09, clock=lambda: t[0], cpu_clock=lambda: cpu[0])
+
+    def run(duty, windows):
+        for _ in range(windows):
+            t[0] += 0.1
+            cpu[0] += 0.1 * duty
+            g.update()
+    run(0.5, 3)
+    assert g.spin == 40e-6 and g.cuts == 0          # under the budget: untouched
+    run(0.95, 1)
+    assert g.spin == 20e-6 and g.cuts == 1          # over it: halved at the next look
+    run(0.95, 2)
+    assert g.spin == 5e-6 and g.cuts == 3
+    run(0.6, 20)
+    assert g.spin == 40e-6                          # back, in tenths, never above the configured spin
+    t[0] += 0.04                                    # within a window: no look, no change
+    cpu[0] += 0.04
+    assert g.update() == 40e-6
+    none = DutyGovernor(40e-6, None, clock=lambda: t[0], cpu_clock=lambda: cpu[0])
+    run(1.0, 3)
+    assert none.update() == 40e-6                   # no throttle (sched_rt_runtime_us -1): the spin stays
+
+
 def test_os_setup_logs_each_refusal(monkeypatch):
     from types import SimpleNamespace
 
