@@ -124,7 +124,9 @@ def _print_run(name: str, rep: dict, lock_rms: float) -> None:
     n = rep.get("samples", 0)
     print(f"{name}: {n} samples, missing at their latch (the DAC held) {rep['missing_commands']} "
           f"({rep['missing_fraction'] * 100:.3f} %), of them late (taken at a later latch) {rep['late_commands']} "
-          f"({rep['late_fraction'] * 100:.3f} %); the controller's own late marks {rep['controller_late']}")
+          f"({rep['late_fraction'] * 100:.3f} %); the controller's own late marks {rep['controller_late']}; "
+          f"samples not handed to the controller (behind: the newest instead) {rep.get('skipped_samples', 0)}; "
+          f"spin cut {rep.get('spin_cuts', 0)} times (RT throttle {rep.get('rt_throttle')})")
     print(f"  latency latch -> command at the drive: p50 {rep['p50_latency_us']:.1f} us, "
           f"p99 {rep['p99_latency_us']:.1f}, p99.9 {rep['p999_latency_us']:.1f}, max {rep['max_latency_us']:.1f} us; "
           f"per-sample service p50 "

@@ -432,6 +432,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     n = sim.plant.k
     return {"samples": n, "wall_s": wall, "late_commands": sim.late_commands,
             "missing_commands": sim.missing_commands, "controller_late": ctl.late_commands,
+            "skipped_samples": sim.skipped_samples,
             "late_fraction": sim.late_commands / n if n else float("nan"),
             "missing_fraction": sim.missing_commands / n if n else float("nan"),
             "p50_latency_us": p50, "p99_latency_us": p99, "p999_latency_us": p999, "max_latency_us": lat_max,

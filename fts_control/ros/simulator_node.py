@@ -2,7 +2,8 @@
 
     ros2 run fts_control simulator --ros-args --params-file config/scenarios/nominal.yaml
 
-Publishes ``encoder`` (every sample), ``spindle`` (every ``spindle_divider``),
+Publishes ``encoder`` (every sample; ``effort`` = the voltage on the DAC over the interval before
+the sample, held or late commands included), ``spindle`` (every ``spindle_divider``),
 ``clock`` (every ``clock_divider``; stamps carry the exact sample time; in the cell's namespace:
 ``/clock`` without one) and ``/diagnostics``; takes ``command``.  Modes:
 
@@ -74,8 +75,10 @@ class SimulatorNode(Node):
         parameters.live_parameter_guard(self, self.p, self._apply_live)
 
         # messages are built once and mutated per sample (a JointState costs ~5 us to build)
-        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        # position = [y_meas, y_true], effort = the DAC voltage over the interval before the sample (both joints)
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
         self._enc_bytes = b""
+        self._u_on_dac = 0.0       # DAC output (V) over the interval that ends at the next sample
         self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
         self._spd = JointState(name=["spindle"], position=[0.0], velocity=[0.0])
         self._clk = Clock()
@@ -86,6 +89,7 @@ class SimulatorNode(Node):
         self.stale_commands = 0    # wrong stamp in lockstep (duplicate / out of order)
         self.late_commands = 0
         self.missing_commands = 0
+        self.skipped_samples = 0       # composed, behind: samples the controller was not handed (the newest was)
         self._got_command_for = -1
         self._newest_cmd = -1
         self._t0 = 0.0
@@ -135,12 +139,18 @@ class SimulatorNode(Node):
             m.position[0] = sp.theta
             m.velocity[0] = sp.omega
             self.pub_spindle.publish(m)
-        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
+        u = self._u_on_dac
+        self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index], u, u))
         self.pub_enc.publish(self._enc_bytes)
         self._sent_at = time.monotonic()
         if k % self.clock_div == 0:
             stamps.set_stamp(self._clk.clock, t_ns)
             self.pub_clock.publish(self._clk)
+
+    def _apply(self, u: float) -> None:
+        """Put ``u`` on the DAC for the interval to the next sample (its message reports it) and advance."""
+        self._u_on_dac = self.plant.dac(u)
+        self.plant.apply(u)
 
     def on_command(self, raw: bytes) -> None:
         got = self._cmd.unpack(raw)
@@ -161,7 +171,7 @@ class SimulatorNode(Node):
                 return
             self._got_command_for = k
             self.u_last = u
-            self.plant.apply(self.u_last)
+            self._apply(self.u_last)
             if self.max_samples and self.plant.k >= self.max_samples:
                 self.stopped = True
                 return
@@ -385,15 +395,24 @@ class SimulatorNode(Node):
                     self._u_dac = self.u_last
                 if self._got_command_for != self.k or self._cmd_at > latch:
                     self.missing_commands += 1
-                self.plant.apply(self._u_dac)
+                self._apply(self._u_dac)
             else:
                 if self._got_command_for != self.k:
                     self.missing_commands += 1       # hold the last command
-                self.plant.apply(self.u_last)
+                self._apply(self.u_last)
             if self.max_samples and self.plant.k >= self.max_samples:
                 self.stopped = True
                 return None
-            self.publish_sample()
+            if self._local is not None and now >= self._t0 + (self.plant.k + 1) * ts:
+                # composed, behind after a stall: this sample is already a latch old.  A rig's drive hands
+                # the controller its newest sample, so does this one: the plant, the topics and the
+                # supervisor get every sample, the controller only the newest (it sees a stamp gap, counted
+                # missing, the commands for the skipped ones held); serving the backlog in order kept every
+                # later command late once the per-sample work had once fallen behind
+                self.skipped_samples += 1
+                self._publish_local(control=False)
+            else:
+                self.publish_sample()
         return self._t0 + (self.plant.k + 1) * ts - now
 
     def _on_machine_spindle(self, _msg: JointState) -> None:
@@ -420,13 +439,14 @@ class SimulatorNode(Node):
         ``set_latched`` first."""
         self._local = (list(on_spindle), on_encoder, list(after), set_latched)
 
-    def _publish_local(self) -> None:
+    def _publish_local(self, control: bool = True) -> None:
         on_spindle, on_encoder, after, set_latched = self._local
         plant = self.plant
         k = plant.k
         self.k = k
         t_ns = k * self.ts_ns
-        set_latched(self._t0 + k * self.p["sample_time"] / self.p["rate_factor"])
+        if control:
+            set_latched(self._t0 + k * self.p["sample_time"] / self.p["rate_factor"])
         phase = k % self.spindle_div == 0 and self.spindle_source
         if phase:
             sp = plant.spindle
@@ -436,8 +456,10 @@ class SimulatorNode(Node):
             m.velocity[0] = sp.omega
             for sink in on_spindle:
                 sink(m)
-        raw = self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index]))
-        on_encoder(raw)                      # -> controller -> on_command: the deadline's part ends here
+        u = self._u_on_dac
+        raw = self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index], u, u))
+        if control:
+            on_encoder(raw)                  # -> controller -> on_command: the deadline's part ends here
         if phase:
             self.pub_spindle.publish(self._spd)
         self.pub_enc.publish(raw)
@@ -475,6 +497,7 @@ class SimulatorNode(Node):
         values = {"mode": self.p["mode"], "scenario": self.p["scenario"], "samples": self.plant.k,
                   "sim_time_s": f"{self.plant.t:.4f}", "rate_samples_per_s": f"{self.rate():.0f}",
                   "late_commands": self.late_commands, "missing_commands": self.missing_commands,
+                  "skipped_samples": self.skipped_samples,
                   "stale_commands": self.stale_commands, "resent_samples": self.resent,
                   "ack_window": self.ack_window, "acknowledgers": ",".join(sorted(self.acked)),
                   "slowest_acknowledged": self._min_acked, "credit_waits": self.credit_waits,
