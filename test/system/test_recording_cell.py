@@ -2,7 +2,8 @@
 
 The recorder is started first and the cell waits for it (``--extra-subscribers 1``): no fixed pause for
 discovery.  With ``--ack`` (and ``--ack-recorders 1``) it takes part in the lockstep credit, so the bag has
-every sample whatever the load; without it, it is what ``ros2 bag record`` of the same topics is.
+every sample whatever the load; without it, it is what ``ros2 bag record`` of the same topics is (every sample
+once matched, iteration 1 complete only if its readers matched within the cell's settle).
 """
 import json
 import subprocess
@@ -14,7 +15,8 @@ from rosutil import ROOT, isolated_env, start, stop
 ITER = 4
 
 
-@pytest.mark.parametrize("storage,ack", [("sqlite3", True), ("mcap", False)], ids=["sqlite3-ack", "mcap"])
+@pytest.mark.parametrize("storage,ack", [("sqlite3", True), ("mcap", True), ("mcap", False)],
+                         ids=["sqlite3-ack", "mcap-ack", "mcap"])
 def test_report_of_a_recorded_cell_matches_the_supervisor(tmp_path, storage, ack):
     env = isolated_env()
     bag = tmp_path / "run"
@@ -36,8 +38,12 @@ def test_report_of_a_recorded_cell_matches_the_supervisor(tmp_path, storage, ack
     assert r.returncode == 0, r.stdout + r.stderr
     lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
     rows = {d["iteration"]: d for d in lines if "iteration" in d and d.get("status") == "complete"}
-    assert set(range(1, ITER + 1)) <= set(rows), r.stdout     # from the first sample: iteration 1 is complete
-    for i in range(1, ITER + 1):
+    # an acknowledging recorder: from the first sample, iteration 1 complete.  One that cannot acknowledge
+    # (ros2 bag record) relies on DDS matching within the cell's settle after it is seen in the graph: on a
+    # starved host (load 15 here) its reader matched ~800 samples late, so only iterations 2.. are sure
+    first = 1 if ack else 2
+    assert set(range(first, ITER + 1)) <= set(rows), r.stdout
+    for i in range(first, ITER + 1):
         d = rows[i]
         assert d["samples"] == 5000
         assert d["e_rms_nm"] == pytest.approx(d["supervisor_e_rms_nm"], rel=1e-9)
