@@ -488,6 +488,9 @@ class Fuzzer:
         """One progress message of a peer (frame_id 'fuzz_ack_probe', position 0): does the cell stop?"""
         from sensor_msgs.msg import JointState
         h = self.h
+        # judged against the cell's own pace just before (at load 20 it runs ~50 commands/s: a fixed count
+        # of 2000 in the window called a cell that went on at its pace "stalled")
+        before = self.rate(3.0)
         m = JointState(name=["taken"], position=[0.0])
         m.header.frame_id = "fuzz_ack_probe"
         self.publish("progress", m)
@@ -495,13 +498,17 @@ class Fuzzer:
         t0 = time.monotonic()
         h.run_until(lambda: False, 1.0)
         n = len(h.mon.u)
-        moved = h.run_until(lambda: len(h.mon.u) > n + 2000, wait)
+        h.run_until(lambda: False, wait)
+        after = (len(h.mon.u) - n) / wait
+        moved = after >= 0.2 * before
         rec = {"stalled": not moved, "commands_in_window": len(h.mon.u) - n,
+               "commands_per_s_before": round(before), "commands_per_s_after": round(after),
                "simulator": {k: v for k, v in h.mon.others.get(f"{self.ns}/simulator", {}).items()
                              if k in ("acknowledgers", "credit_waits", "credit_wait_s", "acknowledgers_lost",
                                       "acknowledgers_timed_out", "rejected.progress")}}
         self.release_acks()
-        rec["released"] = h.run_until(lambda: len(h.mon.u) > n + 2000, 10.0)
+        n = len(h.mon.u)
+        rec["released"] = h.run_until(lambda: len(h.mon.u) > n + max(20, int(2 * before)), 10.0 + wait)
         rec["seconds"] = round(time.monotonic() - t0, 2)
         self.log(f"# one fake acknowledger on progress: cell {'STALLED' if rec['stalled'] else 'went on'} "
                  f"({rec['commands_in_window']} commands in {wait:.0f} s), released by '-2': {rec['released']}")
