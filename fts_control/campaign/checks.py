@@ -153,7 +153,7 @@ def ensure_ok(cell: Cell, what: str) -> None:
 
 def rms_after(h: Harness, t: float, skip: int = 0, take: int = 1, timeout: float | None = None) -> list[float]:
     """e_rms_nm of the iterations the supervisor reported after monotonic time t (skipping ``skip``)."""
-    h.run_until(lambda: len(h.metrics_after(t)) >= skip + take, timeout or h.revs(skip + take + 1))
+    h.run_while_advancing(lambda: len(h.metrics_after(t)) >= skip + take, timeout or h.revs(skip + take + 1))
     return [m["e_rms_nm"] for m in h.metrics_after(t)[skip:skip + take]]
 
 

@@ -98,6 +98,27 @@ class Harness:
         self.loop.run_until(lambda: cond() or time.monotonic() > t_end, max_wait=0.01)
         return bool(cond())
 
+    def run_while_advancing(self, cond: Callable[[], bool], timeout: float, stall: float = 30.0,
+                            cap: float = 1800.0) -> bool:
+        """Run until ``cond()``; past ``timeout`` go on while the cell still advances (a sample within the last
+        ``stall`` s), at most ``cap`` s in all: a wait for the cell's next iteration ends at that event, and
+        a host that slows the cell four-fold mid-run (load 5 -> 20, measured) is not a failure of the cell."""
+        t0 = time.monotonic()
+        if self.run_until(cond, timeout):
+            return True
+        def progress() -> int:             # samples through the relay, commands seen (a cell without relay)
+            return self.relay.received + len(self.mon.u)
+        seen, t_seen = progress(), time.monotonic()
+        while time.monotonic() - t0 < cap:
+            if self.run_until(cond, min(stall, 5.0)):
+                return True
+            now = time.monotonic()
+            if progress() != seen:
+                seen, t_seen = progress(), now
+            elif now - t_seen > stall:
+                return False              # the cell stands: the event will not come
+        return bool(cond())
+
     def run_samples(self, n: int, timeout: float = 30.0, also: Callable[[], bool] | None = None) -> bool:
         """Run until the simulator sent ``n`` more encoder samples (or ``also()``)."""
         r0 = self.relay.received
