@@ -315,7 +315,7 @@ def latched_fault_checks(cell: Cell, r: FaultResult, learned0: int, words: tuple
     # learning resumes after the first boundary (the restart transient is not learned)
     resets = 4
     for _ in range(resets + 1):
-        h.run_until(lambda t=t_reset: learned(h.last_diag()) > learned0 or bool(
+        h.run_while_advancing(lambda t=t_reset: learned(h.last_diag()) > learned0 or bool(
             stall_timeout is not None and host_stall_fault(cell, t, stall_timeout)), h.revs(3))
         t_next = reset_host_stalls(cell, r, t_reset, stall_timeout, resets)
         if t_next == t_reset:
