@@ -184,7 +184,7 @@ def _raw_node_classes():
             self.pub_enc = self.create_publisher(JointState, "encoder", qos.QOS_SAMPLES)
             self.sub_cmd = self.create_subscription(JointState, "command", self.on_command, qos.QOS_SAMPLES,
                                                     raw=True)
-            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
             self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
             self._enc_bytes = b""
             self.max_samples, self.resend = max_samples, resend
@@ -200,7 +200,7 @@ def _raw_node_classes():
         def publish_sample(self) -> None:
             k = self.n
             self.k = k
-            self._enc_bytes = self._enc.pack(k * TS_NS, (k * 1e-9, -k * 1e-9))
+            self._enc_bytes = self._enc.pack(k * TS_NS, (k * 1e-9, -k * 1e-9, 0.0, 0.0))
             self.pub_enc.publish(self._enc_bytes)
             self._sent_at = time.monotonic()
 
@@ -241,7 +241,7 @@ def _raw_node_classes():
             self.pub_cmd = self.create_publisher(JointState, "command", qos.QOS_SAMPLES)
             self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES,
                                                     raw=True)
-            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
             self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
             self.samples = 0
 
@@ -257,7 +257,7 @@ def _raw_node_classes():
             super().__init__("raw_supervisor", namespace=namespace)
             self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES,
                                                     raw=True)
-            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+            self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
             self.samples = 0
             self.last_ns = 0
 

@@ -66,13 +66,13 @@ def flood_worker(argv: list[str]) -> int:
     pubs = []
     if a.topic in ("encoder", "both"):
         pubs.append((node.create_publisher(JointState, "encoder", qos.QOS_SAMPLES),
-                     JointStateWire(["fts_z", "fts_z_true"], position=2), (1e-6, 1e-6)))
+                     JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2), (1e-6, 1e-6, 0.0, 0.0)))
     if a.topic in ("spindle", "both"):
         pubs.append((node.create_publisher(JointState, "spindle", qos.QOS_PHASE),
                      JointStateWire(["spindle"], position=1, velocity=1), (1.0, 4.0 * math.pi)))
     if a.topic == "sink":           # the control: the same busy publisher, on a topic no node takes
         pubs.append((node.create_publisher(JointState, "flood_sink", qos.QOS_SAMPLES),
-                     JointStateWire(["fts_z", "fts_z_true"], position=2), (1e-6, 1e-6)))
+                     JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2), (1e-6, 1e-6, 0.0, 0.0)))
     rng = random.Random(a.seed)
     ts = 100_000
     n, k, t0 = 0, 0, time.monotonic()

@@ -158,9 +158,15 @@ class _Credit:
 
     def on_encoder(self, raw) -> None:
         got = self.enc.unpack(bytes(raw))
-        if got is None:
-            return
-        self.k = max(self.k, got[0] // self.ts_ns)
+        if got is None:                     # another layout (a drive without effort): the general decoder
+            from .wire import WireError, decode_data
+            try:
+                t_ns = decode_data(raw).stamp_ns
+            except WireError:
+                return
+        else:
+            t_ns = got[0]
+        self.k = max(self.k, t_ns // self.ts_ns)
         if self.k - self.acked >= ACK_EVERY:
             self._send(self.k)
 

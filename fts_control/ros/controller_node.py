@@ -97,7 +97,7 @@ class ControllerNode(LifecycleNode):
         self.src_enc: SourceFilter | None = None                        # set at configure
         self.source_note = ""
 
-        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
         self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
         self._state = JointState(name=["eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"], position=[0.0] * 5)
         self.state_div = 10

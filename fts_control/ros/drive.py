@@ -9,7 +9,9 @@ controller is exactly the topic contract of :mod:`fts_control.ros.topics`, in th
 
 ==================  ==========================================================================
 ``encoder``         the encoder JointState (:class:`fts_control.ros.wire.JointStateWire`, joints
-                    ``fts_z`` and, simulated only, ``fts_z_true``), stamp = the sample's time
+                    ``fts_z`` and, simulated only, ``fts_z_true``), stamp = the sample's time;
+                    optional ``effort[0]`` = the voltage the DAC put out over the interval
+                    *before* this sample (k-1 to k), a held or late command included
 ``spindle``         the spindle JointState (theta, omega at that stamp), every ``spindle_divider``
                     samples, *before* the encoder sample of the same stamp
 ``command``         the controller's answer, stamp = the sample it answers, effort = volts
@@ -20,6 +22,14 @@ hands samples to the controller by a function call and the controller hands its 
 the same way, in the loop's one hot thread; the drive still publishes ``encoder`` and
 ``spindle`` and the controller ``command`` on their topics (after the hand-over), so ``ros2
 topic echo``, ``ros2 bag record`` and a supervisor in another process see the same stream.
+
+**The applied voltage** (optional for a rig's drive, the simulator reports it): the drive knows what
+its DAC really put out (the command that was there at the latch, or the previous one held), and says so
+with the next sample, ``effort`` of ``encoder`` (one value per joint, the same value; ``effort[0]`` is
+read).  Open-loop identification through the topics (:mod:`fts_control.ros.identify_node`) then
+accounts for late and held commands instead of refusing a free-running measurement that had them; a
+drive without ``effort`` is measured as commanded and refused when it counted late or missing
+commands.  Every other reader takes ``position`` only (the controller, the supervisor, recorders).
 
 A drive implements :class:`Drive`.  Its node keeps ``/diagnostics`` (late and missing commands
 counted at the DAC), ``~/stop`` and its parameters on the ordinary executor.  The hot part:

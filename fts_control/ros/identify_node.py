@@ -20,8 +20,16 @@ every encoder sample k with a command stamped k carrying the stepped-sine voltag
   lockstep credit on ``progress`` like the supervisor, so a drive started alone needs only
   ``-p expect_subscribers:=1`` (it subscribes to ``encoder`` and ``spindle``).
 * **Free-running** drive: every sample is still answered in order; a command that reaches the drive
-  after its sample's deadline is applied late by the drive (counted on its ``/diagnostics``,
-  reported here).  A gap in the encoder stamps (a lost sample) refuses the measurement.
+  after its sample's deadline is applied late by the drive (it holds the previous one meanwhile;
+  counted on its ``/diagnostics``, reported here).  A drive that reports on ``encoder`` the voltage it
+  had on its DAC over the interval before each sample (``effort[0]``, the simulator does) is measured
+  with it: the samples queued before the start are skipped, the applied voltage of every sample is
+  recorded (the effort of sample k+1's message is the input over interval k), and
+  :func:`fts_control.tools.identify.fit_applied` accounts for the late and held commands (an output-error
+  model of the whole record corrects the sweep to the commanded input, then the offline fit).  A drive
+  without that report is measured as commanded and refused
+  when it counted late or missing commands (the input it applied is not the one measured).  A gap
+  in the encoder stamps (a lost sample) refuses the measurement.
 * At the end the pending sample is answered with the offset voltage (0 V by default) and the tool
   says it leaves (``progress`` -2): the drive holds a safe output until the controller takes over.
 """
@@ -86,9 +94,15 @@ class RosDrive:
         self.pub_progress = node.create_publisher(JointState, "progress", qos.QOS_PROGRESS)
         self._progress = JointState(name=["taken"], position=[-1.0])
         self._progress.header.frame_id = f"{node.get_fully_qualified_name()}@{os.getpid()}"
-        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        # the simulator's layout (position = [y, y_true], effort = the applied voltage); any other: decoded
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
         self._cmd = JointStateWire(_CMD_NAMES, position=1, effort=1)
+        self._peeked: tuple[int, float, float | None] | None = None   # the next sample, taken ahead
+        self.with_effort = 0      # samples whose message reported the applied voltage (effort[0])
+        self.without_effort = 0   # samples whose message did not (a drive without the report)
         self._ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
+        self.faults: tuple[int, int] | None = None   # (late, missing) commands the free-running drive counted
+        self.skipped = 0          # free-running: samples queued before the measurement, not answered
         self.k = -1            # stamp index of the sample being answered
         self.samples = 0       # samples taken
         self.duplicates = 0    # re-sent samples (lockstep heartbeat / resend) dropped
@@ -104,6 +118,25 @@ class RosDrive:
     # -- the plant's interface ----------------------------------------------------------
     def measure(self) -> float:
         """The encoder reading of the next sample (waits for it; a gap in the stamps is an error)."""
+        got = self._peeked if self._peeked is not None else self._next()
+        self._peeked = None
+        k, y, _ = got
+        self.k = k
+        self.samples += 1
+        if self.samples % self.ack_every == 0:
+            self._ack(k)
+        return y
+
+    def applied_voltage(self) -> float | None:
+        """The voltage the drive had on its DAC from the sample just answered to the next one: ``effort[0]``
+        of the next sample's message (waited for and kept for :meth:`measure`); None when the drive does not
+        report it (a message without effort)."""
+        if self._peeked is None:
+            self._peeked = self._next()
+        return self._peeked[2]
+
+    def _next(self) -> tuple[int, float, float | None]:
+        """(k, y, applied voltage or None) of the sample after ``self.k``."""
         while True:
             raw = self._take()
             got = self._enc.unpack(raw)
@@ -112,8 +145,9 @@ class RosDrive:
                 if len(msg.position) < 1:
                     raise DriveError("an encoder message without position")
                 t_ns, y = stamps.stamp_ns(msg.header.stamp), msg.position[0]
+                u = float(msg.effort[0]) if len(msg.effort) else None
             else:
-                t_ns, y = got[0], got[1][0]
+                t_ns, (y, _, u, _) = got
             k = t_ns // self.ts_ns
             if self.k >= 0 and k <= self.k:
                 self.duplicates += 1       # the drive re-sent a sample already answered
@@ -123,11 +157,13 @@ class RosDrive:
                                  "sample (free-running: lower the drive's rate_factor, or use lockstep)")
             if not math.isfinite(y):
                 raise DriveError(f"encoder sample {k} is not a number ({y})")
-            self.k = k
-            self.samples += 1
-            if self.samples % self.ack_every == 0:
-                self._ack(k)
-            return y
+            if u is None:
+                self.without_effort += 1
+            elif not math.isfinite(u):
+                raise DriveError(f"encoder sample {k} reports a non-finite applied voltage ({u})")
+            else:
+                self.with_effort += 1
+            return k, y, u
 
     def dac(self, u: float) -> float:
         """Quantise and saturate as the drive's DAC does (the same as :meth:`fts_sim.plant.FtsPlant.dac`)."""
@@ -160,6 +196,19 @@ class RosDrive:
                                  "namespace, and started with -p expect_subscribers:=1 when alone?)")
             self._ack(-1)
             self._spin(0.0)
+
+    def skip_backlog(self) -> int:
+        """Free-running: drop the samples queued while the tool got ready and start from the newest (answering
+        a backlog would put the commands on the DAC faster than the sine's samples: another frequency).
+        Returns the number dropped."""
+        handle, mtype = self.sub_enc.handle, self.sub_enc.msg_type
+        dropped = 0
+        while True:
+            got = handle.take_message(mtype, True)
+            if got is None:
+                return dropped
+            self._first = got[0]
+            dropped += 1
 
     def finish(self, u_safe: float) -> None:
         """Answer the pending sample with ``u_safe`` (the drive holds it) and leave the lockstep credit."""
@@ -417,13 +466,15 @@ def identify_ros(node, drive_fqn: str, cfg: ident.SweepConfig, *, timeout: float
         rclpy_spin(node, 0.05)
     check_no_active_controller(node, command, timeout)
     drive.wait_for_drive(timeout)
+    if info.mode != "lockstep":
+        drive.skipped = drive.skip_backlog()
     modes = None
     refused: ident.IdentificationError | None = None
     try:
         meas = ident.measure_response(drive, cfg, on_point)
         try:
-            fit = ident.fit_second_order(meas.freq_hz, meas.response, meas.sample_time, delay_s,
-                                         band_factor=band_factor, max_residual=max_residual)
+            # a free-running drive that reported late or held commands: the sweep as commanded (offline's sums)
+            meas, fit = ident.fit_applied(meas, delay_s, band_factor=band_factor, max_residual=max_residual)
         except ident.IdentificationError as exc:
             exc.measurement = meas
             refused = exc
@@ -433,18 +484,31 @@ def identify_ros(node, drive_fqn: str, cfg: ident.SweepConfig, *, timeout: float
     finally:
         drive.finish(cfg.offset_v)
     if info.mode != "lockstep":       # first: a fit of an input the drive did not apply says nothing
-        faults = drive.command_faults()
-        if faults is None:
-            raise DriveError(f"the drive {drive_fqn} ({info.mode or 'mode unknown'}) did not report on /diagnostics "
-                             "after the measurement: cannot tell whether it applied every command on time")
-        late, missing = faults
-        if late or missing:
-            raise DriveError(f"the drive applied {late} commands late and held the previous one for {missing} "
-                             f"samples of {meas.total_samples}: the input it applied is not the one measured "
-                             "(lower the drive's rate_factor, run this tool on a real-time host, or use lockstep)")
+        drive.faults = drive.command_faults()
+        check_applied(drive_fqn, info.mode, drive.without_effort, drive.faults, meas.total_samples)
     if refused is not None:
         raise refused
     return meas, fit, drive, modes
+
+
+def check_applied(drive_fqn: str, mode: str, without_effort: int, faults: tuple[int, int] | None,
+                  samples: int) -> None:
+    """Refuse (DriveError) a free-running measurement whose input is unknown: the drive did not report the
+    voltage it applied (``without_effort`` samples without ``effort`` on ``encoder``) and counted late or
+    missing commands (``faults`` from its ``/diagnostics``; None: it did not say).  A drive that reports
+    the applied voltage is measured with it, late commands or not."""
+    if not without_effort:
+        return
+    if faults is None:
+        raise DriveError(f"the drive {drive_fqn} ({mode or 'mode unknown'}) reports no applied voltage on encoder "
+                         "(effort) and did not report on /diagnostics after the measurement: cannot tell whether "
+                         "it applied every command on time")
+    late, missing = faults
+    if late or missing:
+        raise DriveError(f"the drive applied {late} commands late and held the previous one for {missing} samples "
+                         f"of {samples} and reports no applied voltage on encoder (effort): the input it applied "
+                         "is not the one measured (report the DAC voltage as the encoder's effort, lower the "
+                         "drive's rate_factor, run this tool on a real-time host, or use lockstep)")
 
 
 def rclpy_spin(node, timeout: float) -> None:
@@ -495,8 +559,17 @@ def _run(node, a: argparse.Namespace, cfg: ident.SweepConfig, ns: str) -> int:
         print(f"Bode plot written to {a.plot}")
     print(f"({elapsed:.2f} s, {meas.total_samples} samples, {meas.total_samples / elapsed:.0f} samples/s, "
           f"{drive.duplicates} re-sent samples dropped)")
+    late, missing = drive.faults if drive.faults is not None else (None, None)
+    applied = "every sample" if not drive.without_effort else ("none" if not drive.with_effort else "some samples")
+    if drive.info.mode != "lockstep":
+        print(f"free-running drive: {drive.skipped} samples queued before the start skipped, "
+              f"{late if late is not None else '?'} commands late, {missing if missing is not None else '?'} "
+              f"samples held; applied voltage reported for {applied}"
+              + (f" ({meas.record.deviations} samples not as commanded: accounted for)"
+                 if meas.record is not None else ""))
     result = {**fit.as_dict(), "drive": drive_fqn, "mode": drive.info.mode, "elapsed_s": elapsed,
               "samples": meas.total_samples, "duplicates": drive.duplicates,
+              "late_commands": late, "missing_commands": missing, "applied_reported": not drive.without_effort,
               "resonances": None if modes is None else [[r.freq_hz, r.zeta] for r in modes]}
     print(json.dumps(result))
     return 0

@@ -79,7 +79,7 @@ class SupervisorNode(Node):
         self.pub_metrics = self.create_publisher(JointState, "metrics", qos.QOS_METRICS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.QOS_DIAG)
         self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES, raw=True)
-        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2)
+        self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, qos.QOS_PHASE)
         self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"],
                                                   wait=self.p["lockstep.phase_wait"])

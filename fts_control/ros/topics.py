@@ -38,8 +38,11 @@ class Topic:
 
 TOPICS: tuple[Topic, ...] = (
     Topic("encoder", JOINT_STATE, "QOS_SAMPLES", "simulator (the drive)", "10 kHz",
-          "position=[y_meas (m, encoder: 1.2 nm quantised + noise), y_true (m, simulator ground truth)]",
-          ("fts_z", "fts_z_true"), ("position",)),
+          "position=[y_meas (m, encoder: 1.2 nm quantised + noise), y_true (m, simulator ground truth)], "
+          "effort=[u_applied (V), the same]: the voltage the drive had on its DAC over the interval before this "
+          "sample, late or held commands included (optional for a rig's drive: without it the applied input "
+          "is taken to be the commanded one)",
+          ("fts_z", "fts_z_true"), ("position", "effort")),
     Topic("spindle", JOINT_STATE, "QOS_PHASE", "simulator (the drive)",
           "200 Hz (every `spindle_divider` = 50 samples)",
           "position=[theta (rad, [0, 2pi))], velocity=[omega (rad/s)]; published just before the encoder sample "

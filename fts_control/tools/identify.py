@@ -62,7 +62,7 @@ import numpy as np
 import yaml
 
 from ..core import params as P
-from ..core.model import SecondOrderModel
+from ..core.model import SecondOrderModel, continuous_matrices, zoh
 
 if TYPE_CHECKING:  # the plant is the simulator's; imported lazily at run time
     from fts_sim.plant import FtsPlant
@@ -176,6 +176,9 @@ class Measurement:
     sample_time: float
     amplitude_v: float
     total_samples: int   # settling included
+    #: every sample when the drive reported the voltage it applied (see :func:`correct_for_applied`)
+    record: "AppliedRecord | None" = field(default=None, repr=False, compare=False)
+
 
     @property
     def freq_hz(self) -> np.ndarray:
@@ -186,9 +189,30 @@ class Measurement:
         return np.array([p.response for p in self.points])
 
 
+@dataclass(frozen=True)
+class AppliedRecord:
+    """The sweep sample by sample, with what the drive applied: for :func:`correct_for_applied`."""
+
+    y: tuple[float, ...]            # encoder, m
+    u_command: tuple[float, ...]    # the sine's voltage through the DAC, V (what offline applies)
+    u_applied: tuple[float, ...]    # what the drive had on its DAC over the interval after the sample, V
+    windows: tuple[tuple[int, int, float, float], ...]   # per point: first sample, samples, phi0, dphi
+
+    @property
+    def deviations(self) -> int:
+        """Samples whose applied voltage was not the commanded one (late or held commands)."""
+        return sum(1 for a, c in zip(self.u_applied, self.u_command) if a != c)
+
+
 class Drive(Protocol):
     """What :func:`measure_response` drives: the offline :class:`FtsPlant`, or a drive behind its ROS topics
-    (:class:`fts_control.ros.identify_node.RosDrive`)."""
+    (:class:`fts_control.ros.identify_node.RosDrive`).
+
+    Optional: ``applied_voltage() -> float | None``, called after ``apply``: the voltage the drive really had
+    on its DAC over the interval from sample k to k+1 (a free-running drive holds the previous command when
+    the new one comes late), or None when the drive does not report it.  With it the DFT's U is the input
+    the plant saw; without it (the offline plant, a drive without the report) U is the commanded input.
+    """
 
     ts: float
     dac_range: float
@@ -204,11 +228,19 @@ def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig()
 
     Per sample: read the encoder at t_k, send u_k = offset + A sin(phi_k) through
     the DAC, advance.  The sums of y sin, y cos, u sin, u cos over the window are
-    plain floats; the response is Y/U with Y = sum y e^{-j phi}.
+    plain floats; the response is Y/U with Y = sum y e^{-j phi}.  When the drive reports
+    the voltage it applied over each interval (``applied_voltage``, see :class:`Drive`), that
+    is the u of the sums (equal to the commanded one when every command came in time).
     """
     ts = plant.ts
     cfg.check(ts, plant.dac_range)
     measure, dac, apply = plant.measure, plant.dac, plant.apply
+    applied = getattr(plant, "applied_voltage", None)
+    rec_y: list[float] = []
+    rec_c: list[float] = []
+    rec_a: list[float] = []
+    windows: list[tuple[int, int, float, float]] = []
+    reported = applied is not None
     sin, cos = math.sin, math.cos
     amp, off = cfg.amplitude_v, cfg.offset_v
     n_settle = round(cfg.settle_s / ts)
@@ -219,21 +251,40 @@ def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig()
         periods, n, f = cfg.plan(float(f_nominal), ts)
         dphi = TWO_PI * f * ts
         for _ in range(n_settle):
-            measure()
-            apply(dac(off + amp * sin(phi)))
+            y = measure()
+            u = dac(off + amp * sin(phi))
+            apply(u)
+            if reported:
+                a = applied()
+                if a is None:
+                    reported = False
+                else:
+                    rec_y.append(y)
+                    rec_c.append(u)
+                    rec_a.append(a)
             phi += dphi
         phi0 = phi
+        windows.append((len(rec_y), n, phi0, dphi))
         ys = yc = us = uc = 0.0
         for k in range(n):
             ph = phi0 + k * dphi          # no accumulated round-off inside the window
             s, c = sin(ph), cos(ph)
             y = measure()
             u = dac(off + amp * s)
+            apply(u)
+            if reported:
+                a = applied()            # over t_k..t_{k+1}: from sample k+1's message
+                if a is None:
+                    reported = False
+                else:
+                    rec_y.append(y)
+                    rec_c.append(u)
+                    rec_a.append(a)
+                    u = a
             ys += y * s
             yc += y * c
             us += u * s
             uc += u * c
-            apply(u)
         phi = math.fmod(phi0 + n * dphi, TWO_PI)
         total += n_settle + n
         # sum x e^{-j phi} = sum x cos - j sum x sin
@@ -241,7 +292,137 @@ def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig()
         points.append(point)
         if on_point is not None:
             on_point(i, point)
-    return Measurement(tuple(points), ts, amp, total)
+    record = AppliedRecord(tuple(rec_y), tuple(rec_c), tuple(rec_a), tuple(windows)) if reported else None
+    return Measurement(tuple(points), ts, amp, total, record)
+
+
+def _delayed(d: np.ndarray, tau: float) -> np.ndarray:
+    """``d`` delayed by ``tau`` samples (fractional: linear between the neighbouring samples), zeros before."""
+    tau = max(tau, 0.0) if math.isfinite(tau) else 0.0
+    whole, frac = int(tau), tau - int(tau)
+    out = np.zeros_like(d)
+    if whole < len(d):
+        out[whole:] = d[:len(d) - whole] * (1.0 - frac)
+    if whole + 1 < len(d) and frac:
+        out[whole + 1:] += d[:len(d) - whole - 1] * frac
+    return out
+
+
+def _response(a1: float, a2: float, b: float, tau: float, u: np.ndarray, ts: float) -> np.ndarray:
+    """y_k of b / (s^2 + a2 s + a1) behind the DAC's zero-order hold and ``tau`` samples of dead time, from
+    rest, to the voltages ``u`` (u_k over t_k..t_{k+1}; y_k depends on u up to k-1): the exact ZOH model's
+    impulse response (its two modes in closed form) convolved with u by FFT."""
+    phi, gam = zoh(*continuous_matrices(SecondOrderModel(a1, a2, b)), ts)
+    lam, vec = np.linalg.eig(phi)
+    weights = vec[0, :] * np.linalg.solve(vec, gam[:, 0])         # h_m = sum_i w_i lam_i^(m-1), m >= 1
+    n = len(u)
+    h = np.zeros(n)
+    if n > 1:
+        h[1:] = np.real(np.power.outer(lam, np.arange(n - 1)).T @ weights)
+    size = 1 << (2 * n - 1).bit_length()
+    return np.fft.irfft(np.fft.rfft(h, size) * np.fft.rfft(_delayed(u, tau), size), size)[:n]
+
+
+def output_error_fit(rec: "AppliedRecord", ts: float, start: "Fit | None", range_hz: tuple[float, float],
+                     iterations: int = 12) -> tuple[tuple[float, float, float, float], float]:
+    """(a1, a2, b, delay_s) minimising sum (y - G u_applied)^2 over the whole sweep (Gauss-Newton; b and an
+    offset solved linearly at each step).  The input is the one the drive applied, whatever its shape: the
+    model for :func:`correct_for_applied` (a fit to the windows of a distorted input is biased).  Starts
+    from the best of ``start`` and a grid of resonances over ``range_hz`` (zeta 0.05, one sample of dead time).
+    Returns the model and the rms of the residual relative to the rms of y (about the mean).
+    """
+    y = np.asarray(rec.y)
+    u = np.asarray(rec.u_applied)
+    ones = np.ones_like(y)
+
+    def resid(a1: float, a2: float, tau: float) -> tuple[np.ndarray, float]:
+        g = _response(a1, a2, 1.0, tau, u, ts)
+        m = np.column_stack((g, ones))
+        coef, *_ = np.linalg.lstsq(m, y, rcond=None)
+        return y - m @ coef, float(coef[0])
+
+    cands = [np.array([(TWO_PI * f) ** 2, 2.0 * 0.05 * TWO_PI * f, 1.0])
+             for f in np.geomspace(range_hz[0], range_hz[1], 24)]
+    if start is not None and start.a1 > 0.0 and start.a2 > 0.0 and math.isfinite(start.delay_s):
+        cands.insert(0, np.array([start.a1, start.a2, max(start.delay_s / ts, 0.0)]))
+    th, r, b, cost = None, None, 0.0, math.inf
+    for cand in cands:
+        rc, bc = resid(*cand)
+        if float(rc @ rc) < cost:
+            th, r, b, cost = cand, rc, bc, float(rc @ rc)
+    for _ in range(iterations):
+        steps = np.maximum(np.abs(th) * 1e-4, (1e-3, 1e-3, 1e-3))
+        jac = np.column_stack([(resid(*(th + np.eye(3)[i] * steps[i]))[0] - r) / steps[i] for i in range(3)])
+        delta, *_ = np.linalg.lstsq(jac, -r, rcond=None)
+        lam = 1.0
+        while lam > 1e-3:                      # a step that lowers the cost (halved until it does)
+            cand = th + lam * delta
+            if cand[0] > 0.0 and cand[1] > 0.0 and cand[2] >= 0.0:
+                rc, bc = resid(*cand)
+                if float(rc @ rc) < cost:
+                    break
+            lam *= 0.5
+        else:
+            break
+        done = np.all(np.abs(lam * delta) <= np.abs(th) * 1e-7 + 1e-9)
+        th, r, b, cost = cand, rc, bc, float(rc @ rc)
+        if done:
+            break
+    spread = float(np.std(y)) * math.sqrt(len(y))
+    return (float(th[0]), float(th[1]), b, float(th[2]) * ts), math.sqrt(cost) / spread if spread > 0 else math.inf
+
+
+def correct_for_applied(meas: Measurement, model: tuple[float, float, float, float]) -> Measurement:
+    """The sweep as the commanded input would have given it: y minus the response of ``model`` (a1, a2, b,
+    delay_s; :func:`output_error_fit`) to the deviation (applied - commanded), then Y/U with the commanded
+    U: the offline sums, and the offline fit's biases (hold, dead time, unmodelled modes) with them.
+
+    The applied voltage as U alone leaves a sine with held steps: its broadband part rings the resonance
+    and leaks into the windows (a1 and b 1 % off, a2 up to 20 % with stalls of ~100 samples).
+    Unchanged without a record or deviation (a lockstep drive: bit for bit the offline measurement).
+    """
+    rec = meas.record
+    if rec is None or not rec.deviations:
+        return meas
+    ts = meas.sample_time
+    a1, a2, b, delay_s = model
+    d = np.asarray(rec.u_applied) - np.asarray(rec.u_command)
+    y = np.asarray(rec.y) - _response(a1, a2, b, delay_s / ts, d, ts)
+    uc = np.asarray(rec.u_command)
+    points = []
+    for (start, n, phi0, dphi), pt in zip(rec.windows, meas.points):
+        ph = phi0 + np.arange(n) * dphi
+        s, c = np.sin(ph), np.cos(ph)
+        yw, uw = y[start:start + n], uc[start:start + n]
+        resp = complex(float(yw @ c), -float(yw @ s)) / complex(float(uw @ c), -float(uw @ s))
+        points.append(FrequencyPoint(pt.freq_hz, resp, pt.periods, pt.samples))
+    return Measurement(tuple(points), ts, meas.amplitude_v, meas.total_samples, rec)
+
+
+def fit_applied(meas: Measurement, delay_s: float | None = None, *, band_factor: float = 1.5,
+                max_residual: float = 0.05) -> tuple[Measurement, "Fit"]:
+    """Fit eq. (39) to a sweep whose drive reported deviations from the commanded input (late or held
+    commands): a start from the applied-voltage DFT, the output-error model of the whole record
+    (:func:`output_error_fit`), the sweep corrected by it (:func:`correct_for_applied`), and the fit of that.
+    Without deviations: the plain fit of ``meas`` (lockstep: the offline one, bit for bit)."""
+    rec = meas.record
+    if rec is None or not rec.deviations:
+        return meas, fit_second_order(meas.freq_hz, meas.response, meas.sample_time, delay_s,
+                                      band_factor=band_factor, max_residual=max_residual)
+    try:
+        start: Fit | None = fit_second_order(meas.freq_hz, meas.response, meas.sample_time, delay_s,
+                                             band_factor=band_factor, max_residual=math.inf)
+    except (IdentificationError, ValueError, np.linalg.LinAlgError) as exc:
+        start = getattr(exc, "fit", None)
+    f = meas.freq_hz
+    model, rel = output_error_fit(rec, meas.sample_time, start, (float(f.min()), float(f.max())))
+    if not rel <= max_residual:
+        raise IdentificationError(f"the second-order model does not explain the encoder for the voltage the drive "
+                                  f"applied: rms relative residual {rel:.3g} > {max_residual:.3g} (late or held "
+                                  "commands cannot be accounted for)", start)
+    out = correct_for_applied(meas, model)
+    return out, fit_second_order(out.freq_hz, out.response, out.sample_time, delay_s,
+                                 band_factor=band_factor, max_residual=max_residual)
 
 
 # ---------------------------------------------------------------------------

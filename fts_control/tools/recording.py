@@ -98,16 +98,25 @@ class BagRecorder:
         self.samples = 0
         self.iteration = 0
         self.closed = False
+        self._u_prev = 0.0         # the command of the sample before: on the DAC until this sample (lockstep)
 
     # -- per sample -----------------------------------------------------------
     def sample(self, k: int, t_ns: int, y_meas: float, y_true: float, theta: float, omega: float, y_d: float,
-               u: float, eta_hat: float, sigma: float, u_ilc: float, x1_hat: float, x2_hat: float) -> None:
-        """Record sample k at sim time t_ns (SI values)."""
+               u: float, eta_hat: float, sigma: float, u_ilc: float, x1_hat: float, x2_hat: float,
+               u_applied: float | None = None) -> None:
+        """Record sample k at sim time t_ns (SI values).
+
+        ``u_applied``: the voltage on the DAC over the interval before sample k (the encoder's effort, as the
+        drive reports it); None: the previous sample's ``u`` (a lockstep drive applies every command in turn).
+        """
+        if u_applied is None:
+            u_applied = self._u_prev
+        self._u_prev = u
         write = self._write
         c_enc, c_cmd, c_sp, c_st, c_clk = self._c
         p_enc, p_cmd, p_sp, p_st, p_clk = self._p
         if c_enc is not None:
-            write(c_enc, t_ns, p_enc(t_ns, (y_meas, y_true)))
+            write(c_enc, t_ns, p_enc(t_ns, (y_meas, y_true, u_applied, u_applied)))
         if c_sp is not None and k % self.spindle_divider == 0:
             write(c_sp, t_ns, p_sp(t_ns, (theta, omega)))
         if c_cmd is not None:
@@ -190,12 +199,16 @@ def record_offline(p: Mapping[str, Any], iterations: int, path: str | Path, *, n
     out: list[tuple[IterationMetrics, IterationMetrics]] = []
     custom = {PEAK_KEY: repr(loop.controller.path.peak), SAMPLE_TIME_KEY: repr(ts),
               "fts_control.law": str(p["law"]), "fts_control.scenario": str(p.get("scenario", ""))}
+    dac = loop.plant.dac
     with BagRecorder(path, namespace, spindle_divider, state_divider, storage=storage, omit=omit,
                      custom_data=custom) as rec:
+        on_dac = [0.0]                # what the simulator node reports: the DAC's output of the previous command
+
         def on_sample(s, ctrl) -> None:
             st = ctrl.state()
             rec.sample(s.k, round(s.k * ts * 1e9), s.y_meas, s.y_true, s.theta, s.omega, s.yd, s.u,
-                       st.eta_hat, st.sigma, st.u_ilc, st.x1_hat, st.x2_hat)
+                       st.eta_hat, st.sigma, st.u_ilc, st.x1_hat, st.x2_hat, on_dac[0])
+            on_dac[0] = dac(s.u)
 
         for r in loop.run(iterations, on_sample, encoder_metrics=True, max_samples=max_samples):
             rec.boundary(r.iteration, r.revolution, r.t_ns)

@@ -1,8 +1,9 @@
 """Identification through the drive's topics (``identify --ros``) against the simulator node.
 
 Lockstep: the simulator's plant is the offline plant and every sample is answered in order, so the
-measurement and the fit are the offline ones to the last bit.  Refusals: an active controller on the
-command topic, an amplitude above the limit, a free-running drive the tool cannot keep up with.
+measurement and the fit are the offline ones to the last bit.  Free-running: commands come late and the
+drive holds the previous one, but it reports the voltage it applied (the encoder's effort), and the fit is the
+offline one within 0.5 %.  Refusals: an active controller on the command topic, an amplitude above the limit.
 """
 import json
 import os
@@ -77,14 +78,24 @@ def test_refused_above_the_amplitude_limit():
     assert res.returncode == 2 and "exceeds --max-amplitude 1 V" in res.stderr, res.stderr
 
 
-def test_free_running_drive_it_cannot_keep_up_with_is_refused_not_measured_wrong():
-    """Real time (10 000 samples/s of wall clock) on a shared test host: commands come late, samples are lost, or
-    the drive is too busy to report: the tool says so instead of fitting an input the drive did not apply."""
+#: free-running at a tenth of real time (1 000 samples/s of wall clock): on a loaded 2-core host many commands
+#: still come late (the drive holds the previous one); the applied voltage it reports accounts for them
+FREE_RUNNING_RATE = "0.1"
+
+
+def test_free_running_identification_with_the_applied_voltage_equals_offline(tmp_path):
     env = _env()
-    sim = _drive(env, "idf", "-p", "mode:=free_running", "-p", "rate_factor:=1.0")
+    sim = _drive(env, "idf", "-p", "mode:=free_running", "-p", f"rate_factor:={FREE_RUNNING_RATE}")
+    model = tmp_path / "model.yaml"
     try:
-        res = _identify(env, "--namespace", "idf", *SWEEP)
+        res = _identify(env, "--namespace", "idf", *SWEEP, "--output", str(model))
     finally:
         stop(sim)
-    assert res.returncode == 2, res.stdout + res.stderr
-    assert any(why in res.stderr for why in ("commands late", "were lost", "did not report")), res.stderr
+    assert res.returncode == 0, res.stdout + res.stderr
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert got["mode"] == "free_running" and got["applied_reported"] is True
+    assert "applied voltage reported for every sample" in res.stdout
+    _, fit = ident.identify_offline(ident.identification_params("nominal"), CFG)
+    for k in ("a1", "a2", "b"):
+        assert got[k] == pytest.approx(getattr(fit, k), rel=5e-3), (k, got)
+    assert "ROS drive /idf/simulator (free_running)" in model.read_text()

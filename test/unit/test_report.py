@@ -90,7 +90,8 @@ def _synthetic(path, n, omit=(), start=0, boundary=None, **kw):
 def test_template_serialization_is_the_typestore_s():
     """The recorder's fixed-layout messages are byte for byte what the typestore writes."""
     t = TS.types
-    for names, fields, vals in ((("fts_z", "fts_z_true"), ("position",), [1.25e-6, -3e-9]),
+    for names, fields, vals in ((("fts_z", "fts_z_true"), ("position", "effort"), [1.25e-6, -3e-9, 0.5, 0.5]),
+                                (("fts_z", "fts_z_true"), ("position",), [1.25e-6, -3e-9]),
                                 (("spindle",), ("position", "velocity"), [6.2, 12.566]),
                                 (("fts_piezo",), ("position", "effort"), [2e-5, -9.75])):
         lens = [len(names) if f in fields else 0 for f in ("position", "velocity", "effort")]

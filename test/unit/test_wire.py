@@ -10,8 +10,8 @@ from sensor_msgs.msg import JointState
 from fts_control.ros.wire import JointStateWire, WireError, decode_data, encode
 
 TS = get_typestore(Stores.ROS2_JAZZY)
-LAYOUTS = [(("fts_z", "fts_z_true"), (2, 0, 0)), (("fts_piezo",), (1, 0, 1)), (("spindle",), (1, 1, 0)),
-           (("a", "bb", "ccc"), (3, 3, 3)), ((), (0, 0, 0))]
+LAYOUTS = [(("fts_z", "fts_z_true"), (2, 0, 2)), (("fts_z", "fts_z_true"), (2, 0, 0)), (("fts_piezo",), (1, 0, 1)),
+           (("spindle",), (1, 1, 0)), (("a", "bb", "ccc"), (3, 3, 3)), ((), (0, 0, 0))]
 
 
 def _rosbags_bytes(stamp_ns, names, p, v, e, frame_id=""):
