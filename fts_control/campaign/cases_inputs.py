@@ -325,7 +325,7 @@ PHASE_NONFINITE_SURVIVED = "controller survives NaN/Inf phase messages"
 
 def _phase_burst(cell: Cell, r: FaultResult, corruptions, run: int, gap: int, check_name: str) -> None:
     h = cell.h
-    d0 = h.diag(timeout=20.0)        # a fresh status (1 Hz; late on a loaded host)
+    d0 = h.diag(timeout=20.0) or h.last_diag()   # a fresh status (1 Hz; late on a loaded host), else the newest
     w = Window(cell)
     msgs0 = h.relay.bad_spindle_msgs
     plan = []
@@ -342,8 +342,12 @@ def _phase_burst(cell: Cell, r: FaultResult, corruptions, run: int, gap: int, ch
         r.check(PHASE_NONFINITE_SURVIVED, False, f"controller exited with {cell.ctl.returncode()}: "
                 f"{tail(cell.ctl.log(), 160)}")
         return
-    d1 = h.diag(timeout=20.0)
-    seen = int(dval(d1, "rejected_inputs") - dval(d0, "rejected_inputs"))
+    # a status after the burst: at load 10-20 the controller's 1 Hz status was seen more than 20 s late
+    d1 = h.diag(timeout=20.0) or h.diag(timeout=120.0)
+    if d0 is None or d1 is None:
+        r.check(check_name, False, "no controller status before and after the burst (campaign saw none)")
+        return
+    seen = int(dval(d1, "rejected_inputs", 0.0) - dval(d0, "rejected_inputs", 0.0))
     expected = sum(bad.values()) + w.relay_delta("natural_duplicates")
     # at the edges of a run, arrival order decides which message a sample uses; and since the nodes wait
     # for the phase message of a sample's own stamp and judge phase stamps (lockstep credits, stamp
