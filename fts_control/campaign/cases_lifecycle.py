@@ -322,7 +322,7 @@ def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultR
     # graph: Fast DDS's lease, up to ~20 s), then runs on without the acknowledger
     h.wait_revolutions(down_boundaries, timeout=h.revs(down_boundaries) + 45.0)
     r.kept.update(held_s=round(time.monotonic() - t_kill - down_boundaries * h.rev_s, 1))
-    d1 = h.diag()
+    d1 = h.diag() or h.diag(timeout=60.0)    # (the 1 Hz status was seen > 10 s late at load 10-20)
     learned_down = learned(d1)
     r.check("controller kept controlling without the supervisor", len(h.mon.u) - n_out0 > 1000)
     r.check(NO_ANNOUNCEMENT, learned_down - learned0 <= 1, f"{learned0} -> {learned_down} without the supervisor")
@@ -330,9 +330,10 @@ def fault_killed_supervisor(cell: Cell, down_boundaries: int = 2) -> list[FaultR
     sup.start()
     # the new supervisor announces iteration 0 at start, then 1, 2 at the next indexes: by its second
     # metrics, the controller must have learned again
-    h.run_until(lambda: len(h.metrics_after(t_restart)) >= 2, h.revs(2, margin=8.0))
+    # (the new process's start-up takes 1-10 s by load; the wait goes on while the cell advances)
+    h.run_while_advancing(lambda: len(h.metrics_after(t_restart)) >= 2, h.revs(2, margin=8.0))
     # (a status that shows it: 1 Hz, late by seconds on a busy host)
-    h.run_until(lambda: learned(h.last_diag()) > learned_down, 20.0)
+    h.run_until(lambda: learned(h.last_diag()) > learned_down, 60.0)
     d2 = h.last_diag()
     r.check("metrics continue after the restart", len(h.metrics_after(t_restart)) >= 1)
     r.check(SUPERVISOR_RESTART, learned(d2) > learned_down,
