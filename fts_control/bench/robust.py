@@ -145,7 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     from ..tools.experiment import parse_sets  # noqa: WPS433 - the same --set syntax
     ap = argparse.ArgumentParser(prog="python -m fts_control.bench_robust", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}; ILC-ASMC 12 iterations")
+    # argparse %-formats every help string: a literal '%' (the point names "b +20%") must be '%%'
+    ap.add_argument("--quick", action="store_true",
+                    help=f"only {', '.join(QUICK)}; ILC-ASMC 12 iterations".replace("%", "%%"))
     ap.add_argument("--workers", type=int, default=2, help="processes (at most 2 on this machine; niced)")
     ap.add_argument("--laws", nargs="+", default=list(LAWS), choices=LAWS)
     ap.add_argument("--points", nargs="+", help="only these grid points (names as printed)")

@@ -110,6 +110,9 @@ class IlcGains(View):
     lead_samples: int = _p("ilc.lead_samples")
     law: str = _p("ilc.law")
     alpha: float = _p("ilc.alpha")
+    transition_samples: int = _p("ilc.transition_samples")
+    alpha_steady: float = _p("ilc.alpha_steady")
+    fast_updates: int = _p("ilc.fast_updates")
 
 
 @dataclass(frozen=True)

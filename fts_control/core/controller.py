@@ -432,6 +432,8 @@ class Controller:
                 self.swap_samples += 1
         j = ilc.bin(theta) if ilc is not None else -1
         ui = ilc.u[j] if ilc is not None else 0.0
+        if ilc is not None and ilc.transitioning:   # after a swap: onto the new signal's orbit (ilc.py, issue 13)
+            ui += ilc.transition_input(j)
         if self._reenter_u is not None:  # first sample after an open-loop interval: re-base (reentry.py)
             self._rebase(self._reenter_u, x1, x2, z, vd, ad, ui, REENTRY)
             self._reenter_u = None

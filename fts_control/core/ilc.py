@@ -38,6 +38,55 @@ from .config import IlcGains
 TWO_PI = 2.0 * math.pi
 #: samples of the modelled switching transient (the loop's slowest pole, |z| ~ 0.86, is down to 1e-13 by then)
 TRANSIENT_SAMPLES = 200
+#: Tikhonov weight of the transition input (relative to the mean diagonal of its normal matrix): the input stays
+#: of the order of the signal's change
+TRANSITION_RHO = 1e-3
+#: a run of unrecorded bins longer than this (the start-up transient, controller.START_SKIP) is not bridged by the
+#: interpolation at full weight (see gap_weights)
+GAP_BINS = 10
+
+
+def gap_weights(seen: np.ndarray) -> np.ndarray:
+    """Weights of the interpolated error: 1 on recorded bins, a raised-cosine ramp from 0 to 1 across a gap of
+    L > GAP_BINS bins (0.5 - 0.5 cos(pi (i + 1) / (L + 1)), i = 0 .. L - 1).
+
+    A straight line across 100 bins (the start-up transient, not recorded) is not the error there: a 40 Hz
+    error turns by 144 deg over them.  Learned as if it were, the line came back as an error of its own at
+    the next index.  Measured on the nominal rig (iteration 3, nm rms): full weight 4.3, weight 1 at both
+    ends of the gap and 0 in its middle 4.4, this ramp 3.7 (the switch to the new signal happens at the gap's
+    start, the index: an increment small there also switches in with a small transient).
+    """
+    w = np.ones(seen.shape[0])
+    if seen.all() or not seen.any():
+        return w
+    n = seen.shape[0]
+    first = int(np.argmax(seen))                     # rotate so that index 0 is a recorded bin
+    rs = np.roll(seen, -first)
+    i = 0
+    while i < n:
+        if rs[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and not rs[j]:
+            j += 1
+        length = j - i
+        if length > GAP_BINS:
+            idx = (np.arange(i, j) + first) % n
+            w[idx] = 0.5 - 0.5 * np.cos(np.pi * (np.arange(length) + 1) / (length + 1))
+        i = j
+    return w
+
+
+class LearnedSignal(list):
+    """A learned signal (a list of floats, per bin) and what its transition input is made from (compute).
+
+    ``transition``: the change of the signal (numpy, per bin); the input played over the first samples after
+    the swap, which moves the loop onto the new signal's periodic orbit, is computed from it at the bin of
+    the swap (see :meth:`IlcMemory._design_transition`).
+    """
+
+    transition: np.ndarray | None = None
 
 
 def q_filter_response(n: int, dt: float, cutoff_hz: float, order: int) -> np.ndarray | None:
@@ -69,8 +118,15 @@ class IlcMemory:
         self.dt = float(dt)          # time per bin at nominal speed, s
         self._scale = self.n / TWO_PI
         self.u: list[float] = [0.0] * self.n      # played back per sample (plain floats)
-        self._switch: tuple[list[float], int] | None = None   # (signal before the last commit, trace generation)
+        # (signal before the last commit, trace generation[, (bin, transition input played from it)])
+        self._switch: tuple | None = None
         self._transient: tuple[np.ndarray, np.ndarray] | None = None
+        self._transition_gain: np.ndarray | None = None     # K: transition input = K x(s)
+        self._impulse: np.ndarray | None = None             # C A^(t-1) B, t = 0 .. TRANSIENT_SAMPLES - 1
+        self.transition: list[float] | None = None           # the input still to play after a swap (or None)
+        self._transition_k = 0
+        self._pending_transition: np.ndarray | None = None
+        self.transitioning = False                          # a transition input is due or playing (hot path flag)
         self._gen_taken = -1
         self.iterations = 0                       # learning updates applied
         self.set_gains(gains)
@@ -83,8 +139,12 @@ class IlcMemory:
         self.q_cutoff_hz, self.q_order, self.lead = g.q_cutoff_hz, g.q_order, int(g.lead_samples)
         self._q = q_filter_response(self.n, self.dt, self.q_cutoff_hz, self.q_order)
         self.law, self.alpha = g.law, float(g.alpha)
+        self.transition_samples = int(g.transition_samples)
+        self.alpha_steady, self.fast_updates = float(g.alpha_steady), int(g.fast_updates)
         if not hasattr(self, "_closed_loop"):
             self._closed_loop: np.ndarray | None = None
+        if self._transient is not None:
+            self._design_transition()     # ilc.transition_samples or the Q band may have changed (live)
         self._set_filter()
         self._weight = np.exp(self.lambda0 * self.dt * np.arange(self.n))   # e^{lambda0 t}, eq. (26)
 
@@ -123,7 +183,73 @@ class IlcMemory:
                 x = a @ x
                 r = r @ a
             self._transient = (np.array(g), np.array(h))   # A^m B (m = 0..), C A^t (t = 0..)
+            self._design_transition()
+        else:
+            self._transition_gain = self._impulse = None
         self._set_filter()
+
+    def _design_transition(self) -> None:
+        """The transition input v = K x(s) over ``ilc.transition_samples`` samples after a swap at bin s.
+
+        The transient -C A^t x(s) (see :meth:`set_closed_loop`) decays at the loop's own rate (~60 samples):
+        it is the error of the old orbit fading into the new one, and it dominated the first learning
+        iterations (at iteration 2 on the nominal rig, 214 nm rms over the 100 samples after the index).
+        v minimises ||H v - C A^t x(s)||^2 + rho ||v||^2 over the modelled transient (H the loop's
+        impulse response, Toeplitz): the model's loop is on the new orbit within a few samples.
+        """
+        m = self.transition_samples
+        g, h = self._transient
+        # the input at sample i acts on the output from sample i + 1: impulse[t] = C A^(t-1) B, impulse[0] = 0
+        self._impulse = np.concatenate([[0.0], h[:-1] @ g[0]])
+        if m <= 0:
+            self._transition_gain = None
+            return
+        t_out = h.shape[0]
+        hm = np.zeros((t_out, m))
+        for i in range(m):
+            hm[i:, i] = self._impulse[:t_out - i]
+        # v is smooth: a cosine basis up to the Q band (where the model is trusted), so that it does not
+        # excite what the model does not know (a sample-to-sample input rang the 4 kHz mode: 2 um at the index)
+        fc = self.q_cutoff_hz if self.q_cutoff_hz > 0.0 else 0.5 / self.dt
+        nb = max(1, min(m, int(math.ceil(2.0 * fc * m * self.dt))))
+        basis = np.cos(math.pi * (np.arange(m)[:, None] + 0.5) * np.arange(nb)[None, :] / m)
+        hb = hm @ basis
+        hth = hb.T @ hb
+        rho = TRANSITION_RHO * float(np.trace(hth)) / nb
+        self._transition_gain = basis @ np.linalg.solve(hth + rho * np.eye(nb), hb.T @ h)   # (m, n states)
+
+    def _transition_at(self, du: np.ndarray, s: int) -> np.ndarray:
+        """The transition input for a swap at bin s: K x(s), x(s) = sum_m A^m B du[s - 1 - m] (circular).
+
+        ~20 us (200 x states, then samples x states): it runs at the first sample after the swap.
+        """
+        g = self._transient[0]                                      # (M, n): A^m B
+        back = du[(s - 1 - np.arange(g.shape[0])) % self.n]
+        return self._transition_gain @ (back @ g)
+
+    def transition_input(self, j: int) -> float:
+        """The transition input at this sample (after a swap; j = the sample's bin); 0.0 when none is left.
+
+        The first call after :meth:`commit` picks the column of the bin the new signal starts at.
+        """
+        tr = self.transition
+        if tr is None:
+            du, self._pending_transition = self._pending_transition, None
+            if du is None or self._transition_gain is None or self._transient is None:
+                self.transitioning = False
+                return 0.0
+            tr = self.transition = self._transition_at(du, j).tolist()
+            self._transition_k = 0
+            if self._switch is not None:
+                self._switch = (self._switch[0], self._switch[1], (j, np.asarray(tr)))
+        k = self._transition_k
+        v = tr[k]
+        k += 1
+        if k >= len(tr):
+            self.transition = None
+            self.transitioning = False
+        self._transition_k = k
+        return v
 
     def _switch_transient(self, du: np.ndarray, start: int) -> np.ndarray:
         """The modelled transient (see :meth:`set_closed_loop`) of the change ``du`` that began at bin ``start``."""
@@ -132,7 +258,15 @@ class IlcMemory:
         back = du[(start - 1 - np.arange(m)) % self.n]          # du[s-1], du[s-2], ...
         x = back @ g                                           # periodic state of du at s
         out = np.zeros(self.n)
-        out[(start + np.arange(h.shape[0])) % self.n] = -(h @ x)
+        resp = -(h @ x)
+        sw = self._switch
+        played = sw[2] if sw is not None and len(sw) > 2 else None
+        if played is not None and self._impulse is not None:
+            s0, v = played                      # the transition input played from bin s0: its modelled response
+            start = s0
+            ir = self._impulse
+            resp = resp + np.convolve(v, ir)[:ir.shape[0]]
+        out[(start + np.arange(h.shape[0])) % self.n] = resp
         return out
 
     def _set_filter(self) -> None:
@@ -165,6 +299,13 @@ class IlcMemory:
     def trace(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array(self._trace), np.array(self._seen, dtype=bool)
 
+    def learning_gain(self) -> float:
+        """ilc.law model: alpha for the first ``ilc.fast_updates`` updates (from zero, a reset, a load), then
+        ``ilc.alpha_steady``.  Near the floor every update also learns the encoder noise of its iteration
+        (in band it adds alpha / (2 - alpha) of the noise's variance): the lower steady gain halves that
+        and the jitter of e_rms from one iteration to the next."""
+        return self.alpha if self.iterations < self.fast_updates else self.alpha_steady
+
     def learning_increment(self, e: np.ndarray) -> np.ndarray:
         """-e^{lambda0 t} (K_P e + K_D e'), advanced by ``lead`` samples (eq. 26 in e = y - y_d).
 
@@ -172,7 +313,8 @@ class IlcMemory:
         """
         lf = self._lfilter
         if lf is not None:
-            return np.fft.irfft(np.fft.rfft(e) * lf, n=e.shape[0])
+            inc = np.fft.irfft(np.fft.rfft(e) * lf, n=e.shape[0])
+            return inc * (self.learning_gain() / self.alpha) if self.alpha > 0.0 else inc
         de = (np.roll(e, -1) - np.roll(e, 1)) / (2.0 * self.dt)   # central difference: zero phase
         le = self.kp * e + self.kd * de
         if self.ki:
@@ -222,22 +364,37 @@ class IlcMemory:
         if n_seen < self.n:
             idx = np.flatnonzero(seen)
             e = np.interp(np.arange(self.n), idx, e[idx], period=self.n)
+            if self._lfilter is not None:
+                e = e * gap_weights(seen)
         new = apply_q(np.asarray(u) + self.learning_increment(e), self._q)
         if not np.all(np.isfinite(new)):
             return None
-        return new.tolist()
+        out = LearnedSignal(new.tolist())
+        if self._lfilter is not None:
+            out.transition = new - np.asarray(u) if self._transition_gain is not None else None
+        return out
 
     def commit(self, new: list[float] | None) -> bool:
         """Play ``new`` (a :meth:`compute` result) from the next sample on; False for None."""
         if new is None:
             return False
         self._switch = (self.u, self._gen)    # the signal replaced, and the trace that follows the switch
+        self._pending_transition = getattr(new, "transition", None)   # played from the next sample on
+        if self._pending_transition is not None:
+            new.transition = None             # not kept with the signal (persistence, the bank of paths)
+        self.transition = None
+        self.transitioning = self._pending_transition is not None
         self.u = new
         self.iterations += 1
         return True
 
+    def _drop_transition(self) -> None:
+        self.transition = self._pending_transition = None
+        self.transitioning = False
+
     def reset(self) -> None:
         self._switch = None
+        self._drop_transition()
         self.u = [0.0] * self.n
         self.iterations = 0
         self.clear_trace()
@@ -247,5 +404,6 @@ class IlcMemory:
         if u.shape != (self.n,) or not np.all(np.isfinite(u)):
             raise ValueError(f"learned signal must be {self.n} finite values")
         self._switch = None
+        self._drop_transition()
         self.u = u.tolist()
         self.iterations = int(iterations)

@@ -228,6 +228,15 @@ SPECS: tuple[Spec, ...] = (
        choices=("model", "pd"), node="controller", live=True),
     _s("ilc.alpha", 0.9, "ilc.law model: the fraction of the error removed per iteration inside the band "
        "(1 = dead-beat on the model)", 0.0, 1.5, node="controller", live=True),
+    _s("ilc.transition_samples", 150, "ilc.law model: after a new learned signal is swapped in, a transition input "
+       "over this many samples moves the loop onto its periodic orbit (the model's switching transient, ilc.py); "
+       "0 = none", 0, 200, node="controller", live=True),
+    _s("ilc.fast_updates", 3, "ilc.law model: the first this many learning updates (from zero, a reset or a "
+       "loaded signal's count) use ilc.alpha, the later ones ilc.alpha_steady", 0, 1000000, node="controller",
+       live=True),
+    _s("ilc.alpha_steady", 0.5, "ilc.law model: the learning gain after ilc.fast_updates updates (near the floor "
+       "each update also learns its iteration's encoder noise: a lower gain learns less of it)", 0.0, 1.5,
+       node="controller", live=True),
     _s("notch.freq_hz", [0.0], "notches in the command path at these frequencies, Hz (below Nyquist: a mode above "
        "it is notched where it aliases; 0 = none); all 0: from ident.resonance_hz", 0.0, 1e5, node="controller"),
     _s("notch.zeta", [0.0], "damping of each notch's zeros (the mode's own zeta: the notch cancels its peak)",

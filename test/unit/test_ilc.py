@@ -13,7 +13,8 @@ N, DT = 1000, 1e-4
 def memory(kp, kd, lambda0, q_cutoff_hz=0.0, lead=0, ki=0.0, q_order=2):
     """A memory with these gains (identity Q and no lead unless given: eq. 26 as written)."""
     return IlcMemory(N, DT, IlcGains(kp=kp, kd=kd, ki=ki, lambda0=lambda0, q_cutoff_hz=q_cutoff_hz,
-                                     q_order=q_order, lead_samples=lead, law="pd", alpha=0.9))
+                                     q_order=q_order, lead_samples=lead, law="pd", alpha=0.9,
+                                     transition_samples=0, alpha_steady=0.9, fast_updates=0))
 
 
 def fill(mem, e):
@@ -100,9 +101,11 @@ def _run_revolution(a, b, c, x, w, d):
     return e, x
 
 
-def model_memory(alpha=0.8, q_cutoff_hz=1500.0):
+def model_memory(alpha=0.8, q_cutoff_hz=1500.0, transition_samples=0, alpha_steady=None, fast_updates=0):
     mem = IlcMemory(N, DT, IlcGains(kp=0.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=q_cutoff_hz, q_order=2,
-                                    lead_samples=0, law="model", alpha=alpha))
+                                    lead_samples=0, law="model", alpha=alpha, transition_samples=transition_samples,
+                                    alpha_steady=alpha if alpha_steady is None else alpha_steady,
+                                    fast_updates=fast_updates))
     from fts_control.core.learning_filter import frequency_response
     a, b, c = _loop()
     mem.set_closed_loop(frequency_response(a, b, c, mem.frequencies(), DT), (a, b, c))
@@ -156,7 +159,8 @@ def test_model_law_converges_through_the_switching_transient():
 
 def test_model_law_without_a_closed_loop_falls_back_to_pd():
     mem = IlcMemory(N, DT, IlcGains(kp=1.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=0.0, q_order=2,
-                                    lead_samples=0, law="model", alpha=0.9))
+                                    lead_samples=0, law="model", alpha=0.9, transition_samples=0,
+                                    alpha_steady=0.9, fast_updates=0))
     e = np.linspace(-1.0, 1.0, N)
     fill(mem, e)
     assert mem.update()
@@ -190,3 +194,78 @@ def test_closed_loop_response_matches_the_controller_in_the_loop():
     t = frequency_response(a, b, c, np.fft.rfftfreq(n, p["sample_time"]), p["sample_time"])
     for fb in bins:
         assert abs(e[fb] / (-0.5j * n) - t[fb]) < 1e-6 * abs(t[fb])
+
+
+def _run_revolution_played(a, b, c, x, mem, d):
+    """One revolution as the controller plays it: u_ILC per bin plus the transition input after a swap."""
+    e = np.zeros(N)
+    u = mem.u
+    for k in range(N):
+        e[k] = c @ x + d[k]
+        w = u[k] + (mem.transition_input(k) if mem.transitioning else 0.0)
+        x = a @ x + b * w
+    return e, x
+
+
+def test_transition_input_puts_the_loop_on_the_new_orbit():
+    """After a swap the error of the revolution differs from the periodic response to the new signal only by
+    the switching transient; the transition input (ilc.transition_samples) removes most of it, and the
+    learning, which takes the played input's modelled response out of the trace, converges as well."""
+    from fts_control.core.learning_filter import frequency_response
+    a, b, c = _loop()
+    t = np.arange(N) * DT
+    d = 2e-7 * np.sin(2 * np.pi * 20 * t) + 5e-8 * np.sin(2 * np.pi * 60 * t + 1.0)
+
+    def transient_and_series(m):
+        mem = model_memory(alpha=0.9, transition_samples=m)
+        x = np.zeros(3)
+        for _ in range(3):                     # the loop settles on the orbit of u = 0
+            e, x = _run_revolution_played(a, b, c, x, mem, d)
+        fill(mem, e)
+        assert mem.update()
+        assert mem.transitioning == (m > 0)
+        e, x = _run_revolution_played(a, b, c, x, mem, d)
+        periodic = d + np.fft.irfft(frequency_response(a, b, c, mem.frequencies(), DT) * np.fft.rfft(mem.u), n=N)
+        transient = float(np.sqrt(np.sum((e - periodic)[:200] ** 2)))
+        rms = []
+        for _ in range(6):
+            fill(mem, e)
+            assert mem.update()
+            e, x = _run_revolution_played(a, b, c, x, mem, d)
+            rms.append(float(np.sqrt(np.mean(e ** 2))))
+        assert not mem.transitioning           # played out within its samples
+        return transient, rms
+
+    without, rms_without = transient_and_series(0)
+    with_input, rms_with = transient_and_series(40)
+    assert without > 0.0
+    assert with_input < 0.75 * without          # (this loop: 0.67 of the transient energy left)
+    assert rms_with[-1] < 1e-5 * float(np.sqrt(np.mean(d ** 2)))
+    assert rms_with[-1] <= 1.1 * rms_without[-1]
+
+
+def test_gap_weights_ramp_across_a_long_gap_only():
+    from fts_control.core.ilc import GAP_BINS, gap_weights
+    seen = np.ones(N, dtype=bool)
+    seen[:100] = False                          # the start-up transient (controller.START_SKIP)
+    seen[500:500 + GAP_BINS] = False            # a short gap (speed ripple): bridged at full weight
+    w = gap_weights(seen)
+    assert np.all(w[100:] == 1.0)
+    assert 0.0 < w[0] < 0.01 and 0.99 < w[99] < 1.0
+    assert np.all(np.diff(w[:100]) > 0.0)
+    assert np.all(gap_weights(np.ones(N, dtype=bool)) == 1.0)
+
+
+def test_model_law_gain_schedule():
+    """ilc.alpha for the first ilc.fast_updates updates, ilc.alpha_steady after; a reset starts fast again."""
+    mem = model_memory(alpha=0.9, alpha_steady=0.45, fast_updates=2)
+    e = 1e-7 * np.sin(2 * np.pi * 40 * np.arange(N) * DT)
+    fast = mem.learning_increment(e)
+    assert mem.learning_gain() == 0.9
+    for _ in range(2):
+        fill(mem, e)
+        assert mem.update()
+    assert mem.learning_gain() == 0.45
+    assert np.allclose(mem.learning_increment(e), 0.5 * fast, rtol=0, atol=1e-12 * np.max(np.abs(fast)))
+    mem.reset()
+    assert mem.learning_gain() == 0.9

@@ -113,3 +113,13 @@ def test_bench_robust_quick_subset(capsys) -> None:
         assert key in result
     assert result["worst_ilc_asmc_e_rms_nm_it10"] < result["worst_asmc_e_rms_nm_it10"]
     assert "mode 3k z0.02" in out
+
+
+def test_bench_robust_help_exits_0(capsys) -> None:
+    """argparse %-formats help strings: a grid point name with '%' in it ("b +20%") crashed --help."""
+    from fts_control.bench.robust import main
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "--quick" in out and "b +20%" in out
