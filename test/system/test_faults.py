@@ -112,11 +112,13 @@ def test_hold_is_told_from_a_controller_command_whatever_its_size():
 
 
 def test_relay_patches_a_value_and_keeps_the_rest_in_both_layouts():
-    fast = ENCODER.wire.pack(5_000_000, (1e-6, 2e-6))
+    # the nodes' layout (y, true y, and the applied voltage as effort) and a rig's without effort
+    fast = ENCODER.wire.pack(5_000_000, (1e-6, 2e-6, 0.5, 0.5))
     foreign = encode(5_000_000, ("fts_z", "fts_z_true"), (1e-6, 2e-6), frame_id="rig")    # not the nodes' bytes
     for raw in (fast, foreign):
         out = decode_data(ENCODER.replace(raw, 0, math.inf))
         assert (out.stamp_ns, out.position) == (5_000_000, (math.inf, 2e-6)), out
+    assert decode_data(ENCODER.replace(fast, 0, 0.0)).effort == (0.5, 0.5)      # the rest kept
     assert decode_data(ENCODER.replace(foreign, 0, 0.0)).frame_id == "rig"
 
 
