@@ -73,6 +73,30 @@ def test_refused_while_an_active_controller_commands_the_drive():
     assert "cleanup" in res.stderr
 
 
+def test_refused_while_an_inactive_controller_answers_the_drive():
+    """Configured, not active: it still answers every sample with the safe voltage, so it is refused too."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rosutil import Probe
+    env = _env()
+    sim = _drive(env, "idi")
+    ctl = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario("nominal"),
+                                                    "-r", "__ns:=/idi", "-p", "autostart:=false"], env)
+    probe = Probe(env)
+    try:
+        req = ChangeState.Request()
+        req.transition.id = Transition.TRANSITION_CONFIGURE
+        assert probe.call(ChangeState, "/idi/controller/change_state", req, timeout=120.0).success
+        state = probe.call(GetState, "/idi/controller/get_state", GetState.Request(), timeout=60.0)
+        assert state.current_state.label == "inactive"
+        res = _identify(env, "--namespace", "idi", *SWEEP, "--timeout", "15")
+    finally:
+        probe.close()
+        stop(ctl, sim)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "/idi/controller is inactive" in res.stderr and "cleanup" in res.stderr, res.stderr
+
+
 def test_refused_above_the_amplitude_limit():
     res = _identify(isolated_env(), "--amplitude", "2.0", timeout=60)
     assert res.returncode == 2 and "exceeds --max-amplitude 1 V" in res.stderr, res.stderr
