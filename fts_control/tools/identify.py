@@ -240,7 +240,22 @@ def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig()
     rec_c: list[float] = []
     rec_a: list[float] = []
     windows: list[tuple[int, int, float, float]] = []
-    reported = applied is not None
+    reported = [applied is not None]
+
+    def step(y: float, u: float) -> float:
+        """Send u; while the drive reports what it applied over t_k..t_{k+1} (from sample k+1's message),
+        record (y, u, applied) and return the applied voltage, else u."""
+        apply(u)
+        if not reported[0]:
+            return u
+        a = applied()
+        if a is None:
+            reported[0] = False
+            return u
+        rec_y.append(y)
+        rec_c.append(u)
+        rec_a.append(a)
+        return a
     sin, cos = math.sin, math.cos
     amp, off = cfg.amplitude_v, cfg.offset_v
     n_settle = round(cfg.settle_s / ts)
@@ -252,16 +267,7 @@ def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig()
         dphi = TWO_PI * f * ts
         for _ in range(n_settle):
             y = measure()
-            u = dac(off + amp * sin(phi))
-            apply(u)
-            if reported:
-                a = applied()
-                if a is None:
-                    reported = False
-                else:
-                    rec_y.append(y)
-                    rec_c.append(u)
-                    rec_a.append(a)
+            step(y, dac(off + amp * sin(phi)))
             phi += dphi
         phi0 = phi
         windows.append((len(rec_y), n, phi0, dphi))
@@ -270,17 +276,7 @@ def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig()
             ph = phi0 + k * dphi          # no accumulated round-off inside the window
             s, c = sin(ph), cos(ph)
             y = measure()
-            u = dac(off + amp * s)
-            apply(u)
-            if reported:
-                a = applied()            # over t_k..t_{k+1}: from sample k+1's message
-                if a is None:
-                    reported = False
-                else:
-                    rec_y.append(y)
-                    rec_c.append(u)
-                    rec_a.append(a)
-                    u = a
+            u = step(y, dac(off + amp * s))
             ys += y * s
             yc += y * c
             us += u * s
@@ -292,7 +288,7 @@ def measure_response(plant: "FtsPlant | Drive", cfg: SweepConfig = SweepConfig()
         points.append(point)
         if on_point is not None:
             on_point(i, point)
-    record = AppliedRecord(tuple(rec_y), tuple(rec_c), tuple(rec_a), tuple(windows)) if reported else None
+    record = AppliedRecord(tuple(rec_y), tuple(rec_c), tuple(rec_a), tuple(windows)) if reported[0] else None
     return Measurement(tuple(points), ts, amp, total, record)
 
 
