@@ -422,6 +422,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
         ordinary_scheduling()
         sys.setswitchinterval(old_si)
         slow.stop()
+        sup.flush_timing()                # rows printed before the slow thread summarized their timing
         gc.enable()
         ctl.command_sink = None
         for g in slow.gates:

@@ -359,11 +359,26 @@ class SupervisorNode(Node):
             t[k] = int(t[k])
         if n in self.timing:
             return
+        self._late_timing(n, t)
+
+    def _late_timing(self, n: int, t: dict) -> None:
+        """Iteration n's timing, come after its row was printed: a line under the table (separate processes, or a
+        controller that saw the index a sample later than the supervisor because the drive skipped samples)."""
         self.timing[n] = t
-        if n <= self._printed and self.print_table:    # its row is out already (separate processes): a line under it
+        if n <= self._printed and self.print_table:
             print(f"   ~ iteration {n} timing: {t['late']} late, {t['missing']} missing commands, latency p50 "
                   f"{t['p50_us']:.0f} us, p99 {t['p99_us']:.0f}, p99.9 {t['p999_us']:.0f}, max {t['max_us']:.0f}",
                   flush=True)
+
+    def flush_timing(self) -> None:
+        """Composed, at the end of the run: the timing of printed rows that went out without it, from the source."""
+        if self.timing_source is None or not self.timing_columns:
+            return
+        for n in range(1, self._printed + 1):
+            if n not in self.timing:
+                t = self.timing_source(n)
+                if t:
+                    self._late_timing(n, t)
 
     def _converged(self) -> bool:
         tol, w = self.p["convergence_rms_nm"], self.p["convergence_window"]

@@ -68,8 +68,16 @@ def test_free_running_composed_cell_runs_the_realtime_loop_and_keeps_its_topics(
     assert header.split()[-6:] == ["late", "miss", "p50us", "p99us", "p999us", "max_us"], out
     rows = [ln.split() for ln in out.splitlines() if re.match(r"^\s+\d+\s+\d", ln)]
     assert [int(r[0]) for r in rows] == list(range(1, ITER + 1)), out
+    # a row printed before the controller's timing of it arrived shows "-" and gets a "~ iteration n timing" line
+    # under it (a loaded machine delays the slow thread's status past the metrics): either way, counted per row
+    late_lines = {int(m.group(1)): (m.group(2), m.group(3))
+                  for m in re.finditer(r"~ iteration (\d+) timing: (\d+) late, (\d+) missing", out)}
     for r in rows:
-        assert len(r) == 13 and r[7].isdigit() and r[8].isdigit(), out     # late and missing counted per row
+        assert len(r) == 13, out
+        if r[7] == "-":
+            assert int(r[0]) in late_lines, out
+            r[7], r[8] = late_lines[int(r[0])]
+        assert r[7].isdigit() and r[8].isdigit(), out     # late and missing counted per row
     # /diagnostics at each index (the last ones may leave with the process): the table shows the controller's count
     assert 1 in timing, (sorted(timing), out)
     for r in rows:
