@@ -377,12 +377,16 @@ SPECS: tuple[Spec, ...] = (
     _s("safety.liveness_timeout", 3.0, "with safety.time_base stamp: fault (ramp to safe_voltage) when no "
        "encoder sample has arrived for this long on the wall clock, s (above the 2 s a stalled supervisor holds a "
        "lockstep cell in the campaign); 0 = off", 0.0, 60.0, node="controller"),
-    _s("safety.source_check", "learn", "encoder samples from a publisher other than the drive are dropped "
-       "(not answered, counted): learn (the publisher of the first accepted sample; another one only once "
-       "that one has left the graph), node (the publishers of the node safety.drive_node), off",
+    _s("safety.source_check", "learn", "encoder samples from a publisher other than the drive, and spindle "
+       "phase messages from one other than the spindle source, are dropped (not answered, counted): learn (the "
+       "publisher of the first accepted sample or phase message; another one only once that one has left the "
+       "graph), node (the publishers of the node safety.drive_node, safety.spindle_node), off",
        choices=("learn", "node", "off"), node="controller"),
     _s("safety.drive_node", "simulator", "safety.source_check node: the drive's node name, relative to the "
        "controller's namespace or absolute", node="controller"),
+    _s("safety.spindle_node", "", "safety.source_check node: the spindle phase source's node name (relative "
+       "or absolute; two axes on one spindle: the other axis's drive); empty = safety.drive_node",
+       node="controller"),
     _s("persistence.path", "", "file of the learned signal (u_ILC, eta_hat); empty = not persisted",
        node="controller"),
     _s("persistence.save_period", 0.0, "minimum time between saves of the learned signal, s (0: every "

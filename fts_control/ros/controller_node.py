@@ -81,12 +81,15 @@ class ControllerNode(LifecycleNode):
         # taken by the inline loop only, with the publisher's GID (the source check)
         self.sub_enc = self.create_subscription(JointState, "encoder", self.on_encoder, qos.QOS_SAMPLES, raw=True,
                                                 callback_group=inline_loop.InlineOnly())
-        self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, qos.QOS_PHASE)
+        self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, qos.QOS_PHASE,
+                                                    raw=True, callback_group=inline_loop.InlineOnly())
         self.sub_boundary = self.create_subscription(JointState, "iteration_boundary", self.on_boundary,
                                                      qos.QOS_LATCHED)
         self.sub_active_path = self.create_subscription(String, "active_tool_path", self.on_active_path,
                                                         qos.QOS_LATCHED)
         self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
+        self._spd_taker = message_info.taker(self.sub_spindle)
+        self.spindle.reader = self._take_spindle         # its drains and waits take with the publisher's GID
         self.create_service(Trigger, "~/reset_learning", self._srv_reset)
         self.create_service(SetBool, "~/set_learning", self._srv_set_learning)
         self.create_service(Trigger, "~/reset_fault", self._srv_reset_fault)
@@ -95,9 +98,11 @@ class ControllerNode(LifecycleNode):
         self.paths = path_worker.PathWorker(self, self._path_parsed)    # tool paths parsed off the loop
         self.path_error = ""
         self.src_enc: SourceFilter | None = None                        # set at configure
+        self.src_spd: SourceFilter | None = None                        # the spindle phase source, likewise
         self.source_note = ""
 
         self._enc = JointStateWire(["fts_z", "fts_z_true"], position=2, effort=2)
+        self._phase = JointStateWire(["spindle"], position=1, velocity=1)
         self._cmd = JointStateWire(["fts_piezo"], position=1, effort=1)
         self._state = JointState(name=["eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"], position=[0.0] * 5)
         self.state_div = 10
@@ -179,26 +184,33 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _source_check(self, p: dict) -> None:
-        """Encoder samples from the drive only (safety.source_check): the GID in each message's info."""
-        self.src_enc, self.source_note = None, ""
+        """Encoder samples from the drive only, phase messages from the spindle source only
+        (safety.source_check): the publisher GID in each message's info, learned or looked up by node."""
+        self.src_enc = self.src_spd = None
+        self.source_note = ""
         mode = p["safety.source_check"]
         if mode == "off":
             self.source_note = "off"
             return
         taker = message_info.taker(self.sub_enc)
-        if not taker.available:
-            self.source_note = f"unavailable: {taker.reason}"
-            self.get_logger().warning(f"encoder source check {self.source_note}")
+        if not (taker.available and self._spd_taker.available):
+            self.source_note = f"unavailable: {taker.reason or self._spd_taker.reason}"
+            self.get_logger().warning(f"encoder and spindle source check {self.source_note}")
             return
-        topic, drive = self.sub_enc.topic_name, self._drive_name(p["safety.drive_node"])
+        drive = self._drive_name(p["safety.drive_node"])
+        spindle = self._drive_name(p["safety.spindle_node"]) if p["safety.spindle_node"] else drive
 
-        def publishers() -> set:
-            infos = self.get_publishers_info_by_topic(topic)
-            if mode == "node":
-                infos = [i for i in infos if f"{i.node_namespace.rstrip('/')}/{i.node_name}" == drive]
-            return {message_info.gid_key(i.endpoint_gid) for i in infos}
-        self.src_enc = SourceFilter(mode, publishers)
-        self.source_note = mode if mode == "learn" else f"node {drive}"
+        def publishers(topic: str, node: str):
+            def look() -> set:
+                infos = self.get_publishers_info_by_topic(topic)
+                if mode == "node":
+                    infos = [i for i in infos if f"{i.node_namespace.rstrip('/')}/{i.node_name}" == node]
+                return {message_info.gid_key(i.endpoint_gid) for i in infos}
+            return look
+        self.src_enc = SourceFilter(mode, publishers(self.sub_enc.topic_name, drive))
+        self.src_spd = SourceFilter(mode, publishers(self.sub_spindle.topic_name, spindle))
+        self.source_note = mode if mode == "learn" else f"node {drive}" + (f", spindle {spindle}"
+                                                                           if spindle != drive else "")
 
     def _drive_name(self, name: str) -> str:
         if name.startswith("/"):
@@ -296,8 +308,37 @@ class ControllerNode(LifecycleNode):
         """
         return [(self.sub_spindle, self.on_spindle), (self.sub_enc, self.on_encoder)]
 
-    def on_spindle(self, msg: JointState) -> None:
-        self.spindle.on_message(msg)
+    @inline_loop.with_message_info
+    def on_spindle(self, raw: bytes, info: Any = None) -> None:
+        """A phase message: from the spindle source only (``safety.source_check``), into the phase input;
+        in ``learn`` mode the publisher of the first message the tracker takes is the source."""
+        src = self.src_spd
+        if src is not None and info is not None and not src.allows(info.gid):
+            return                                   # not the spindle source: dropped (counted)
+        got = self._phase.unpack(raw)
+        if got is not None:
+            t_ns, (theta, omega) = got[0], got[1]
+        else:                                        # another layout: the general decoder
+            msg = decode(raw)
+            if not (len(msg.position) and len(msg.velocity)):
+                return
+            t_ns, theta, omega = stamps.stamp_ns(msg.header.stamp), msg.position[0], msg.velocity[0]
+        if self.spindle.on_phase(theta, omega, t_ns) and src is not None and src.pending and info is not None:
+            src.learn(info.gid)
+
+    def _take_spindle(self) -> bool:
+        """One phase message off the subscription into :meth:`on_spindle` (the phase input's drains and
+        waits); False when none is left.  A message that does not decode is counted, never raised into
+        the encoder sample that drained it."""
+        taker = self._spd_taker
+        raw = taker.take()
+        if raw is None:
+            return False
+        try:
+            self.on_spindle(raw, taker)
+        except Exception as exc:
+            self.callback_errors.record(self.sub_spindle.topic_name, exc)
+        return True
 
     @inline_loop.with_message_info
     def on_encoder(self, raw: bytes, info: Any = None) -> None:
@@ -637,13 +678,12 @@ class ControllerNode(LifecycleNode):
                                                  f"cover, {self.spindle.timeouts} waits timed out")
         elif self._persistence_problem():
             level, msg = DiagnosticStatus.WARN, f"persistence: {self._persistence_problem()}"
-        elif (s["rejected"] or self.no_phase or self.src_enc is not None and self.src_enc.rejected
-              or self.spindle.tracker.rejected_inconsistent):
+        elif (s["rejected"] or self.no_phase or self._foreign() or self.spindle.tracker.rejected_inconsistent):
             odd = self.spindle.tracker.rejected_inconsistent
             level, msg = DiagnosticStatus.WARN, (f"{s['rejected']} bad inputs rejected"
-                                                 + (f", {self.src_enc.rejected} samples from another publisher "
-                                                    "than the drive dropped" if self.src_enc is not None
-                                                    and self.src_enc.rejected else "")
+                                                 + (f", {self._foreign()} messages from another publisher than "
+                                                    "the drive or the spindle source dropped" if self._foreign()
+                                                    else "")
                                                  + (f", {odd} phase messages off the stream dropped" if odd else ""))
         else:
             level, msg = DiagnosticStatus.OK, "active" if self.active else "inactive (safe voltage)"
@@ -662,13 +702,20 @@ class ControllerNode(LifecycleNode):
                         for k in TIMING_KEYS})
         return out
 
+    def _foreign(self) -> int:
+        """Messages dropped because they came from another publisher than the drive or the spindle source."""
+        return sum(f.rejected for f in (self.src_enc, self.src_spd) if f is not None)
+
     def _input_values(self) -> dict:
         """What was refused on the way in besides the guard's reasons: source, stamp jumps, tool paths."""
         out: dict = {"source_check": self.source_note}
-        src = self.src_enc
+        src, spd = self.src_enc, self.src_spd
         if src is not None:
             out.update({"rejected.source": src.rejected, "drive_publishers": len(src.known),
                         "drive_relearned": src.relearned})
+        if spd is not None:
+            out.update({"rejected.spindle_source": spd.rejected, "spindle_publishers": len(spd.known),
+                        "spindle_relearned": spd.relearned})
         g, tr = self.safe.guard, self.spindle.tracker
         out.update(stamp_jumps_followed=g.jumps.followed, phase_jumps_followed=tr.followed,
                    phase_rejected_old=tr.rejected_old, phase_rejected_implausible=tr.rejected_jump)

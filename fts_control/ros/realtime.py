@@ -340,10 +340,11 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
                       (sim, sim.sub_cmd)):
         node.destroy_subscription(sub)
     ctl.spindle.sub = sup.spindle.sub = DirectSubscription()
+    ctl.spindle.reader = None             # (its take was of the removed subscription)
 
     def set_latched(t: float) -> None:
         ctl.latched_at = t
-    drive.connect([ctl.on_spindle, sup.on_spindle], ctl.on_encoder, [sup.on_encoder], set_latched)
+    drive.connect([ctl.spindle.on_message, sup.on_spindle], ctl.on_encoder, [sup.on_encoder], set_latched)
     ctl.command_sink = drive.on_command
     ctl._deadline = drive.period          # composed: the command must be at the drive before its next latch
     hot_cpus = {cfg.cpu} if cfg.cpu >= 0 else None

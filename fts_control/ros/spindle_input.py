@@ -19,6 +19,7 @@ counted (``late``): nothing is silently taken from the wrong message.
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 from ..core.spindle_phase import PhaseTracker
 from .inline_loop import wait_one
@@ -42,21 +43,27 @@ class SpindleInput:
         self.waited = 0                 # samples that had to wait for their message
         self.timeouts = 0               # due messages that did not come within ``wait``
         self.age_max_ns = 0             # oldest message used (extrapolation age), ns
+        #: the owner's take of one message, False when none is left (None: rclpy's take, into on_message)
+        self.reader: Callable[[], bool] | None = None
 
-    def on_message(self, msg) -> None:
+    def on_message(self, msg) -> bool:
+        """A phase message (JointState: position[0] theta, velocity[0] omega); True if the tracker took it."""
         if not (len(msg.position) and len(msg.velocity)):
-            return
-        t = stamp_ns(msg.header.stamp)
+            return False
+        return self.on_phase(msg.position[0], msg.velocity[0], stamp_ns(msg.header.stamp))
+
+    def on_phase(self, theta: float, omega: float, t: int) -> bool:
+        """theta (rad), omega (rad/s) stamped t (ns); True if the tracker took it as its newest message."""
         tr = self.tracker
         newest = tr.newest_ns
-        tr.update(msg.position[0], msg.velocity[0], t)    # a copy or an out-of-order message is not taken
+        tr.update(theta, omega, t)    # a copy or an out-of-order message is not taken
         now = tr.newest_ns
         if now == newest:
-            return
+            return False
         if now < newest:                # the stream started again (a restarted simulator): so does this
             self._decided_ns = self._used_ns = -1
             self.period_ns, self._due_ns = tr.period_ns, -1
-            return
+            return True
         if self._used_ns < t <= self._decided_ns:
             self.late += 1              # it covered a sample already decided from an older message
         # the tracker's period: a message it did not take (a peer's, off the grid or the angle) changes nothing
@@ -65,8 +72,13 @@ class SpindleInput:
             self._due_ns = t + self.period_ns
         else:
             self._due_ns = -1           # one message: the period is not known yet, drain every sample
+        return True
 
     def _drain(self) -> None:
+        if self.reader is not None:     # the node's own take (the publisher's GID: its source check)
+            while self.reader():
+                pass
+            return
         sub = self.sub
         handle, mtype, raw = sub.handle, sub.msg_type, sub.raw
         while True:

@@ -277,6 +277,36 @@ def test_node_mode_takes_the_named_drive_only(env):
         assert stop(proc) == [0], _out(proc)
 
 
+def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
+    """safety.spindle_node (two axes on one spindle): the phase of that node counts, not the drive's own."""
+    proc = start("fts_control.ros.controller_node", CTL + ["-p", "safety.source_check:=node",
+                                                           "-p", "safety.drive_node:=/probe",
+                                                           "-p", "safety.spindle_node:=/machine"], env)
+    d = Drive(env)
+    machine = Probe(env, name="machine")
+    try:
+        own, d.pub_s = d.pub_s, machine.node.create_publisher(JointState, "spindle", qos.QOS_PHASE)
+        d.ready()
+        assert d.probe.spin_until(lambda: own.get_subscription_count() >= 1, 30)
+        d.samples(400)
+        for k in range(d.k, d.k + 200, PHASE_EVERY):      # the drive's node, first on each stamp, 1 rad off: dropped
+            m = spindle_msg(k)
+            m.position[0] = (m.position[0] + 1.0) % (2 * math.pi)
+            own.publish(m)
+        d.probe.spin_until(lambda: False, 0.3)
+        d.samples(200)
+        lvl, msg, v = d.status(lambda lvl, msg, v: int(v.get("samples", 0)) >= 600)
+        assert v["source_check"] == "node /probe, spindle /machine", v
+        assert v["rejected.spindle_source"] == "20" and v["phase_rejected_inconsistent"] == "0", v
+        off = [k for k, m in enumerate(d.cmds) if k >= 400
+               and abs(m.position[0] - 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi)))) > 1e-12]
+        assert not off, off[:10]                                            # y_d from the machine's phase only
+    finally:
+        machine.close()
+        d.close()
+        assert stop(proc) == [0], _out(proc)
+
+
 # -- item 3: safety limits only through a reconfigure ----------------------------------------------------------------
 def test_safety_limits_change_only_through_a_reconfigure(env):
     proc = start("fts_control.ros.controller_node", CTL, env)
@@ -584,15 +614,19 @@ def test_an_acknowledger_that_never_advances_holds_the_cell_for_a_bounded_time(e
 
 
 # -- the spindle phase: one peer's message moves neither the phase nor the period -----------------------------
-def test_one_spindle_message_ahead_slows_nothing_and_steers_nothing(env):
+@pytest.mark.parametrize("sender", ["peer", "drive"])
+def test_one_spindle_message_ahead_slows_nothing_and_steers_nothing(env, sender):
     """The fuzz campaign's 'spindle ahead' (one message a few samples ahead, within max_extrapolation): the
     controller took its period from it and then waited lockstep.wait for phase messages that a lockstep drive
     sends only after the answer.  Here the drive is lockstep-like (each sample after the previous answer): no
-    wait times out, no message comes late, and every answer is on the reference of the drive's own phase."""
+    wait times out, no message comes late, and every answer is on the reference of the drive's own phase.
+    From a peer (another GID) the three are dropped by the spindle source check before the tracker sees
+    them; from the spindle source's own publisher (a glitch of the drive) the tracker drops them."""
     proc = start("fts_control.ros.controller_node", CTL + ["-p", "lockstep.wait:=1.0"], env)
     d = Drive(env)
     try:
-        peer = d.probe.node.create_publisher(JointState, "spindle", qos.QOS_PHASE)      # another GID
+        peer = (d.probe.node.create_publisher(JointState, "spindle", qos.QOS_PHASE) if sender == "peer"
+                else d.pub_s)                                                          # another GID, or the same
         d.ready()
         assert d.probe.spin_until(lambda: peer.get_subscription_count() >= 1, 30)
         d.samples(300)
@@ -614,8 +648,14 @@ def test_one_spindle_message_ahead_slows_nothing_and_steers_nothing(env):
         assert v["phase_wait_timeouts"] == "0" and v["phase_late"] == "0" and not off, (v, off[:10])
         assert v["samples_without_phase"] == "0" and v["state"] == "OK", v
         assert float(v["phase_period_ms"]) == pytest.approx(PHASE_EVERY * TS_NS * 1e-6), v
-        assert v["phase_rejected_inconsistent"] == "3", v             # every y_d from the drive's phase
-        assert lvl == DiagnosticStatus.WARN and "3 phase messages off the stream dropped" in msg, msg
+        if sender == "peer":
+            assert v["rejected.spindle_source"] == "3" and v["phase_rejected_inconsistent"] == "0", v
+            assert v["spindle_publishers"] == "1", v
+            assert lvl == DiagnosticStatus.WARN and "3 messages from another publisher" in msg, msg
+        else:
+            assert v["rejected.spindle_source"] == "0", v
+            assert v["phase_rejected_inconsistent"] == "3", v             # every y_d from the drive's phase
+            assert lvl == DiagnosticStatus.WARN and "3 phase messages off the stream dropped" in msg, msg
     finally:
         d.close()
         assert stop(proc) == [0], _out(proc)
