@@ -328,6 +328,9 @@ class Fuzzer:
         self.own = Own()
         self.S = _strategies()
         self.recent: deque[str] = deque(maxlen=30)       # the last actions (what preceded a death or a stall)
+        #: every action, answer that took effect, restart and recovery, with its time (what an iteration that
+        #: ran away had in it: :meth:`explain`)
+        self.timeline: list[tuple[float, str]] = []
         self.ack_names: set[str] = set()                 # progress frame_ids the fuzzer used (fake acknowledgers)
         # the values the nodes run with (the cell's table: scenario + the campaign's overrides)
         self.params = {n: dict(cell.params) for n in ("controller", "simulator", "supervisor")}
@@ -431,6 +434,8 @@ class Fuzzer:
         self.r.malformed += malformed
         self.r.by_target[topic] += 1
         self.recent.append(f"{topic}: {'malformed ' if malformed else ''}{_short(payload)}")
+        self.timeline.append((time.monotonic(), f"msg {topic}{' malformed' if malformed else ''}: "
+                                                f"{_short(payload)[:120]}"))
 
     def joint_state(self, data, topic: str, layout: tuple[str, ...], lengths: tuple[int, int, int]) -> None:
         from hypothesis import strategies as st
@@ -616,6 +621,7 @@ class Fuzzer:
         node, name, srv = data.draw(st.sampled_from(self.services))
         req = self.request(data, node, name, srv)
         self.recent.append(f"call {name}: {_short(req)}")
+        self.timeline.append((time.monotonic(), f"call {name}: {_short(req)[:160]}"))
         self.r.calls += 1
         self.r.by_target[name.rsplit("/", 1)[-1]] += 1
         self._send(srv, name, req, node, fuzz=True)
@@ -657,6 +663,10 @@ class Fuzzer:
                 continue
             self.pending.popleft()
             res = fut.result()
+            if res is not None and (getattr(res, "success", False) or any(
+                    getattr(x, "successful", False) for x in (getattr(res, "results", None) or
+                                                               [getattr(res, "result", None)]))):
+                self.timeline.append((time.monotonic(), f"took effect {name}: {_short(req)[:160]}"))
             if fuzz and res is not None and name.endswith(("/set_parameters", "/set_parameters_atomically")):
                 self._put_back(node, req, res)
 
@@ -779,6 +789,7 @@ class Fuzzer:
                 continue
             req = ChangeState.Request()
             req.transition.id, req.transition.label = tid, label
+            self.timeline.append((time.monotonic(), f"recovery: {label} (controller {LIFECYCLE_STATES.get(state)})"))
             self._call(ChangeState, f"{self.ns}/controller/change_state", req)
             self.r.lifecycle_recoveries[label] += 1
 
@@ -788,6 +799,7 @@ class Fuzzer:
         h, ctl = self.h, self.cell.ctl
         self.killed_by_us.add("controller")
         t_kill = time.monotonic()
+        self.timeline.append((t_kill, f"kill -9 controller ({reason})"))
         code = ctl.kill9()
         # its last commands still in flight are taken first: the exception is for the new one's first step
         h.run_until(lambda: False, max(down, 0.05))
@@ -825,6 +837,7 @@ class Fuzzer:
                 self.killed_by_us.add("controller")       # (ended by us: not a death)
             rec["log"] = _tail(ctl.log(), 6000)
             self.log(f"# restart FAILED: no command in {self.restart_timeout:.0f} s; graph {rec['graph']}")
+        self.timeline.append((time.monotonic(), f"controller back: {rec['seconds']} s"))
         if measure:
             self.r.restarts.append(rec)
             self.log(f"# restart {len(self.r.restarts)}: down {rec['down_s']} s, commands again after "
@@ -832,6 +845,22 @@ class Fuzzer:
         self.last_progress = time.monotonic()
         self._n_seen = len(h.mon.u)
         return rec
+
+    def explain(self, t0: float, t1: float) -> dict:
+        """What the campaign did in [t0, t1] (an iteration that ran away): messages counted per topic, every
+        other action (calls, answers that took effect, kills, recoveries) and the tool-path messages listed."""
+        msgs: Counter = Counter()
+        listed = []
+        for t, what in self.timeline:
+            if not t0 <= t <= t1:
+                continue
+            if what.startswith("msg "):
+                topic = what[4:].split(":", 1)[0]
+                msgs[topic] += 1
+                if "tool_path" not in topic:
+                    continue
+            listed.append(f"{t - t0:+.2f} s {what}")
+        return {"messages": dict(msgs), "actions": listed[:60], "actions_left_off": max(len(listed) - 60, 0)}
 
     def controller_in_graph(self) -> dict:
         """What this process sees of the controller in the ROS graph (a restart that did not come back)."""
@@ -1066,6 +1095,8 @@ def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dic
         r.violations = list(mon.violations)
         r.eta_violations = mon.eta_violations
         r.silent_runaways = mon.silent_runaways()
+        for x in r.silent_runaways:          # what the campaign did in that iteration (and the second before it)
+            x["campaign_did"] = fz.explain(x["t"] - x["seconds"] - 1.0, x["t"])
         r.outputs_checked = len(mon.u)
         r.iterations_measured = len(mon.metrics)
         r.own_skipped = dict(fz.own.skipped)
@@ -1153,6 +1184,12 @@ def main(argv: list[str] | None = None) -> int:
     for v in r.violations[:5]:
         print(f"  {v}")
     print(f"silent runaways        {t['silent_runaways']}  ({t['iterations_measured']} iterations measured)")
+    for x in r.silent_runaways:
+        did = x.get("campaign_did", {})
+        print(f"   iteration {x['iteration']}: e_rms {x['e_rms_true_nm']} nm over {x['seconds']} s; messages "
+              f"{did.get('messages')}")
+        for act in did.get("actions", [])[:25]:
+            print(f"      {act}")
     print(f"stalls                 {t['stalls']}")
     for s in r.stalls[:5]:
         print(f"  {s['seconds']} s, controller {s['controller_state']}, released by {s['released_by'] or 'nothing'}; "

@@ -384,6 +384,10 @@ SPECS: tuple[Spec, ...] = (
        choices=("learn", "node", "off"), node="controller"),
     _s("safety.drive_node", "simulator", "safety.source_check node: the drive's node name, relative to the "
        "controller's namespace or absolute", node="controller"),
+    _s("safety.supervisor_node", "supervisor", "iteration_boundary and active_tool_path are taken only from "
+       "this node's publishers (name relative to the controller's namespace, or absolute; empty = from any, as "
+       "with safety.source_check off): a peer's tool-path switch would make the controller track another path "
+       "than the supervisor measures", node="controller"),
     _s("safety.spindle_node", "", "safety.source_check node: the spindle phase source's node name (relative "
        "or absolute; two axes on one spindle: the other axis's drive); empty = safety.drive_node",
        node="controller"),

@@ -56,7 +56,7 @@ from ..core.config import RealtimeConfig
 from ..core.controller import Controller
 from ..core.guard import SourceFilter
 from ..core.safety import SafeController
-from . import guards, inline_loop, message_info, parameters, path_worker, process, qos, spindle_input, stamps
+from . import from_node, guards, inline_loop, message_info, parameters, path_worker, process, qos, spindle_input, stamps
 from .realtime_timing import TIMING_KEYS, ClockLine, TimingLog, summarize
 from .wire import JointStateWire, decode
 
@@ -83,10 +83,13 @@ class ControllerNode(LifecycleNode):
                                                 callback_group=inline_loop.InlineOnly())
         self.sub_spindle = self.create_subscription(JointState, "spindle", self.on_spindle, qos.QOS_PHASE,
                                                     raw=True, callback_group=inline_loop.InlineOnly())
-        self.sub_boundary = self.create_subscription(JointState, "iteration_boundary", self.on_boundary,
-                                                     qos.QOS_LATCHED)
-        self.sub_active_path = self.create_subscription(String, "active_tool_path", self.on_active_path,
-                                                        qos.QOS_LATCHED)
+        # the supervisor's announcements and tool-path switches: from the supervisor only (from_node)
+        self.boundary_in = from_node.FromNode(self, JointState, "iteration_boundary", qos.QOS_LATCHED_READER,
+                                              self.on_boundary, on_error=self._control_topic_error,
+                                              ready=self._configured)
+        self.path_in = from_node.FromNode(self, String, "active_tool_path", qos.QOS_LATCHED_READER, self.on_active_path,
+                                          on_error=self._control_topic_error, ready=self._configured)
+        self.sub_boundary, self.sub_active_path = self.boundary_in.sub, self.path_in.sub
         self.spindle = spindle_input.SpindleInput(self.sub_spindle, self.context, self.p["max_extrapolation"])
         self._spd_taker = message_info.taker(self.sub_spindle)
         self.spindle.reader = self._take_spindle         # its drains and waits take with the publisher's GID
@@ -189,6 +192,9 @@ class ControllerNode(LifecycleNode):
         self.src_enc = self.src_spd = None
         self.source_note = ""
         mode = p["safety.source_check"]
+        sup = self._drive_name(p["safety.supervisor_node"]) if p["safety.supervisor_node"] and mode != "off" else None
+        self.boundary_in.set_source(sup)
+        self.path_in.set_source(sup)
         if mode == "off":
             self.source_note = "off"
             return
@@ -211,6 +217,12 @@ class ControllerNode(LifecycleNode):
         self.src_spd = SourceFilter(mode, publishers(self.sub_spindle.topic_name, spindle))
         self.source_note = mode if mode == "learn" else f"node {drive}" + (f", spindle {spindle}"
                                                                            if spindle != drive else "")
+
+    def _configured(self) -> bool:
+        return self.core is not None
+
+    def _control_topic_error(self, source: str, exc: Exception) -> None:
+        self.callback_errors.record(source, exc)
 
     def _drive_name(self, name: str) -> str:
         if name.startswith("/"):
@@ -455,9 +467,7 @@ class ControllerNode(LifecycleNode):
         sub = self.sub_boundary
         deadline = time.monotonic() + self._boundary_wait
         while self._announced_ns < need:
-            got = sub.handle.take_message(sub.msg_type, sub.raw)    # the executor serves it every 20 ms
-            if got is not None:
-                self.on_boundary(got[0])
+            if self.boundary_in.drain():                              # (its timer serves it every 20 ms)
                 self._announcement_missing = self._announced_ns < need
                 continue
             left = deadline - time.monotonic()
@@ -682,8 +692,8 @@ class ControllerNode(LifecycleNode):
             odd = self.spindle.tracker.rejected_inconsistent
             level, msg = DiagnosticStatus.WARN, (f"{s['rejected']} bad inputs rejected"
                                                  + (f", {self._foreign()} messages from another publisher than "
-                                                    "the drive or the spindle source dropped" if self._foreign()
-                                                    else "")
+                                                    "the drive, the spindle source or the supervisor dropped"
+                                                    if self._foreign() else "")
                                                  + (f", {odd} phase messages off the stream dropped" if odd else ""))
         else:
             level, msg = DiagnosticStatus.OK, "active" if self.active else "inactive (safe voltage)"
@@ -703,8 +713,10 @@ class ControllerNode(LifecycleNode):
         return out
 
     def _foreign(self) -> int:
-        """Messages dropped because they came from another publisher than the drive or the spindle source."""
-        return sum(f.rejected for f in (self.src_enc, self.src_spd) if f is not None)
+        """Messages dropped because they came from another publisher than the drive, the spindle source or
+        (iteration_boundary, active_tool_path) the supervisor."""
+        return (sum(f.rejected for f in (self.src_enc, self.src_spd) if f is not None)
+                + self.boundary_in.rejected + self.path_in.rejected)
 
     def _input_values(self) -> dict:
         """What was refused on the way in besides the guard's reasons: source, stamp jumps, tool paths."""
@@ -716,6 +728,10 @@ class ControllerNode(LifecycleNode):
         if spd is not None:
             out.update({"rejected.spindle_source": spd.rejected, "spindle_publishers": len(spd.known),
                         "spindle_relearned": spd.relearned})
+        out["supervisor_check"] = self.boundary_in.source or "off"
+        out["announced_iteration"] = self.last_boundary       # the supervisor's last announcement (-1: none)
+        out.update(self.boundary_in.values("iteration_boundary_source"))
+        out.update(self.path_in.values("active_tool_path_source"))
         g, tr = self.safe.guard, self.spindle.tracker
         out.update(stamp_jumps_followed=g.jumps.followed, phase_jumps_followed=tr.followed,
                    phase_rejected_old=tr.rejected_old, phase_rejected_implausible=tr.rejected_jump)

@@ -20,6 +20,10 @@ QOS_STATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=Re
 #: iteration boundaries: reliable and latched (a late or restarted controller gets the last one)
 QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: the controller's reader of the supervisor's latched topics: deeper than the writers' 1, so that a peer's
+#: message cannot displace the supervisor's from the reader's queue before it is taken (one instance per topic)
+QOS_LATCHED_READER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=16, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: per-iteration metrics: reliable, latched history for late joiners (echo, bag)
 QOS_METRICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)

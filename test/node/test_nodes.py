@@ -225,7 +225,8 @@ def test_controller_reports_a_boundary_it_could_not_learn(env):
     """No silent loss: the supervisor announced iteration 0 only; at the second index the controller waits
     (lockstep.wait) for the announcement of the first, then counts, logs and reports the unlearned boundary."""
     proc = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario(),
-                                                     "-p", "lockstep.wait:=0.2"], env)
+                                                     "-p", "lockstep.wait:=0.2",
+                                                     "-p", "safety.supervisor_node:=/probe"], env)
     probe = Probe(env)
     try:
         got, diags = [], []

@@ -27,7 +27,7 @@ from fts_control.ros import qos, stamps
 TS_NS = 100_000
 W = 2 * math.pi * 2.0            # 120 rpm
 PHASE_EVERY = 10                 # the probe's spindle phase: every 10 samples
-CTL = ["--ros-args", "--params-file", scenario()]
+CTL = ["--ros-args", "--params-file", scenario(), "-p", "safety.supervisor_node:=/probe"]   # the probe supervises
 
 
 @pytest.fixture
@@ -303,6 +303,41 @@ def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
         assert not off, off[:10]                                            # y_d from the machine's phase only
     finally:
         machine.close()
+        d.close()
+        assert stop(proc) == [0], _out(proc)
+
+
+def test_tool_path_switches_and_boundaries_come_from_the_supervisor_only(env):
+    """A peer's active_tool_path ``{}`` (fuzz seed 6: the controller then tracked another path than the supervisor
+    measured, 28 um rms for ten revolutions with every status OK) and its iteration_boundary are dropped; the
+    supervisor's (here the probe, safety.supervisor_node), latched before the controller started, is taken."""
+    d = Drive(env)
+    intruder = Probe(env, name="intruder")
+    try:
+        sup_b = d.probe.node.create_publisher(JointState, "iteration_boundary", qos.QOS_LATCHED)
+        sup_b.publish(JointState(name=["iteration", "revolution", "learn"], position=[0.0, 0.0, 1.0]))
+        proc = start("fts_control.ros.controller_node", CTL, env)       # after the latched announcement
+        pub_a = intruder.node.create_publisher(String, "active_tool_path", qos.QOS_LATCHED)
+        pub_b = intruder.node.create_publisher(JointState, "iteration_boundary", qos.QOS_LATCHED)
+        d.ready()
+        assert intruder.spin_until(lambda: pub_a.get_subscription_count() >= 1
+                                   and pub_b.get_subscription_count() >= 1, 30)
+        d.samples(200)
+        pub_a.publish(String(data="{}\n"))
+        pub_b.publish(JointState(name=["iteration", "revolution", "learn"], position=[7.0, 7.0, 0.0]))
+        # (the latched announcement comes when DDS repairs the late joiner's history: up to a heartbeat later)
+        lvl, msg, v = d.stream_until(lambda lvl, msg, v: int(v.get("active_tool_path_source.rejected", 0)) >= 1
+                                     and int(v.get("iteration_boundary_source.rejected", 0)) >= 1
+                                     and v.get("announced_iteration") != "-1")
+        assert v["supervisor_check"] == "/probe" and v.get("tool_paths_parsed") == "0", v
+        assert v["announced_iteration"] == "0", str(v)          # the supervisor's 0, not the intruder's 7
+        assert lvl == DiagnosticStatus.WARN and "or the supervisor dropped" in msg, msg
+        d.samples(5200)                                          # past an index: the reference never moved
+        off = [k for k, m in enumerate(d.cmds)
+               if abs(m.position[0] - 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi)))) > 1e-12]
+        assert not off, off[:10]
+    finally:
+        intruder.close()
         d.close()
         assert stop(proc) == [0], _out(proc)
 

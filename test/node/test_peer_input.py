@@ -61,7 +61,8 @@ def test_invalid_lifecycle_requests_are_refused_not_raised(env):
 
 
 def test_malformed_messages_do_not_kill_the_controller(env):
-    proc = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario()], env)
+    proc = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario(),
+                                                     "-p", "safety.supervisor_node:=/probe"], env)
     probe = Probe(env)
     try:
         assert probe.spin_until(lambda: probe.node.count_publishers("command") > 0, 30)
