@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 import yaml
@@ -61,12 +62,31 @@ def test_lockstep_identification_through_the_topics_equals_offline(tmp_path):
     assert "ROS drive /idz/simulator" in model.read_text()
 
 
+def _wait_for_state(probe, fqn, label, timeout=120.0):
+    """The event the refusal needs: the node is in the lifecycle state (its process may start slowly)."""
+    from lifecycle_msgs.srv import GetState
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        try:
+            st = probe.call(GetState, f"{fqn}/get_state", GetState.Request(), timeout=min(30.0, timeout))
+        except Exception:                   # (not there yet)
+            st = None
+        if st is not None and st.current_state.label == label:
+            return
+        probe.spin_until(lambda: False, 0.2)
+    raise AssertionError(f"{fqn} not {label} within {timeout} s")
+
+
 def test_refused_while_an_active_controller_commands_the_drive():
+    from rosutil import Probe
     env = _env()
     cell = start("fts_control.ros.cell", ["--iterations", "1000", "--namespace", "ida", "--controller", "pid"], env)
+    probe = Probe(env)
     try:
-        res = _identify(env, "--namespace", "ida", *SWEEP, "--timeout", "15")
+        _wait_for_state(probe, "/ida/controller", "active")          # the cell is up before identify looks
+        res = _identify(env, "--namespace", "ida", *SWEEP, "--timeout", "60")
     finally:
+        probe.close()
         stop(cell)
     assert res.returncode == 2, res.stdout + res.stderr
     assert "/ida/controller is active" in res.stderr and "ros2 lifecycle set /ida/controller deactivate" in res.stderr
@@ -89,7 +109,7 @@ def test_refused_while_an_inactive_controller_answers_the_drive():
         assert probe.call(ChangeState, "/idi/controller/change_state", req, timeout=120.0).success
         state = probe.call(GetState, "/idi/controller/get_state", GetState.Request(), timeout=60.0)
         assert state.current_state.label == "inactive"
-        res = _identify(env, "--namespace", "idi", *SWEEP, "--timeout", "15")
+        res = _identify(env, "--namespace", "idi", *SWEEP, "--timeout", "60")
     finally:
         probe.close()
         stop(ctl, sim)
