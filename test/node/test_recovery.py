@@ -29,10 +29,15 @@ def spindle_msg(k, th, w):
     return m
 
 
+#: the wall-clock liveness watchdog of this test: long enough that a loaded host never starves the stream that
+#: long while the test drives it (at 3 s, two CPU hogs and two other suites beside it latched a fault mid-run)
+LIVENESS = 15.0
+
+
 def test_reset_refused_while_stopped_reactivation_and_liveness():
     env = isolated_env(227)
     proc = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario(),
-                                                     "-p", "safety.liveness_timeout:=3.0"], env)
+                                                     "-p", f"safety.liveness_timeout:={LIVENESS}"], env)
     probe = Probe(env)
     try:
         diag, got = {}, []
@@ -69,26 +74,26 @@ def test_reset_refused_while_stopped_reactivation_and_liveness():
             return probe.call(ChangeState, "/controller/change_state", req, timeout=20).success
 
         run(500)
-        assert probe.spin_until(lambda: diag.get("state") == "OK", 10), diag
+        assert probe.spin_until(lambda: diag.get("state") == "OK", 60), diag
         # the spindle stops: after safety.spindle_stop_time the fault latches; a reset is refused while it stands
         run(1200, 0.0)
-        assert probe.spin_until(lambda: diag.get("fault_reason", "").startswith("spindle stopped"), 10), diag
+        assert probe.spin_until(lambda: diag.get("fault_reason", "").startswith("spindle stopped"), 60), diag
         r = probe.call(Trigger, "/controller/reset_fault", Trigger.Request())
         assert not r.success and "spindle still stopped" in r.message, r.message
         run(50)                                               # it turns again: the reset is accepted
         r = probe.call(Trigger, "/controller/reset_fault", Trigger.Request())
         assert r.success, r.message
         run(300)
-        assert probe.spin_until(lambda: diag.get("state") == "OK" and diag.get("output_on") == "True", 10), diag
+        assert probe.spin_until(lambda: diag.get("state") == "OK" and diag.get("output_on") == "True", 60), diag
         # deactivate, samples go on (ramped to safe), activate: no fault, output on
         assert change(Transition.TRANSITION_DEACTIVATE) and state() == "inactive"
         run(300)
         assert change(Transition.TRANSITION_ACTIVATE) and state() == "active"
         run(300)
-        assert probe.spin_until(lambda: diag.get("state") == "OK" and diag.get("output_on") == "True", 10), diag
+        assert probe.spin_until(lambda: diag.get("state") == "OK" and diag.get("output_on") == "True", 60), diag
         assert int(diag["faults"]) == 1, diag
         # the stream stops (stamp time base): after safety.liveness_timeout of wall clock, a fault that says so
-        assert probe.spin_until(lambda: diag.get("state") == "FAULT", 20), diag
+        assert probe.spin_until(lambda: diag.get("state") == "FAULT", LIVENESS + 120), diag
         assert "liveness_timeout" in diag["fault_reason"] and diag["output_on"] == "False", diag
         r = probe.call(Trigger, "/controller/reset_fault", Trigger.Request())
         assert not r.success and "stream stale" in r.message, r.message
