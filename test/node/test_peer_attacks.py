@@ -289,6 +289,8 @@ def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
         d.ready()
         assert d.probe.spin_until(lambda: own.get_subscription_count() >= 1, 30)
         d.samples(400)
+        # (the machine's own first messages may be dropped too, until the graph names its node: counted before)
+        _, _, v0 = d.status(lambda lvl, msg, v: int(v.get("samples", 0)) >= 400)
         for k in range(d.k, d.k + 200, PHASE_EVERY):      # the drive's node, first on each stamp, 1 rad off: dropped
             m = spindle_msg(k)
             m.position[0] = (m.position[0] + 1.0) % (2 * math.pi)
@@ -297,7 +299,8 @@ def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
         d.samples(200)
         lvl, msg, v = d.status(lambda lvl, msg, v: int(v.get("samples", 0)) >= 600)
         assert v["source_check"] == "node /probe, spindle /machine", v
-        assert v["rejected.spindle_source"] == "20" and v["phase_rejected_inconsistent"] == "0", v
+        assert int(v["rejected.spindle_source"]) - int(v0["rejected.spindle_source"]) == 20, (v0, v)
+        assert v["phase_rejected_inconsistent"] == "0", v
         off = [k for k, m in enumerate(d.cmds) if k >= 400
                and abs(m.position[0] - 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi)))) > 1e-12]
         assert not off, off[:10]                                            # y_d from the machine's phase only
