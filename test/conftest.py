@@ -28,3 +28,12 @@ def pytest_collection_modifyitems(config, items):
         layer = Path(str(item.fspath)).parent.name
         if layer in LAYERS:
             item.add_marker(getattr(pytest.mark, layer))
+
+
+@pytest.fixture(autouse=True)
+def _release_domains():
+    """A test's ROS domain ids go back at its end (claimed by ``isolated_env``: one no other process holds)."""
+    yield
+    mod = sys.modules.get("fts_control.campaign.processes")
+    if mod is not None:
+        mod.release_domains()

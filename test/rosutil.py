@@ -11,11 +11,16 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 _ids = itertools.count((os.getpid() * 7) % 90)
+#: test domains 120-219 (the campaign's cells use 200-230: fts_control.campaign.processes)
+DOMAIN_RANGE = range(120, 220)
 
 
 def isolated_env(domain: int | None = None) -> dict:
+    """A copy of os.environ on a private ROS domain of this host: one no other process here holds (two test
+    suites at once on one machine took the same ids from the same sequence and talked across: lock files)."""
+    from fts_control.campaign.processes import claim_domain
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain if domain is not None else 120 + next(_ids) % 100)
+    env["ROS_DOMAIN_ID"] = str(domain if domain is not None else claim_domain(DOMAIN_RANGE, next(_ids)))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 import yaml
 
@@ -45,10 +45,41 @@ DOMAINS = range(200, 231)
 _domains = itertools.count(os.getpid() % len(DOMAINS))
 
 
+#: the lock files of the domain ids this process holds (:func:`claim_domain`), until :func:`release_domains`
+_claimed: list = []
+
+
+def claim_domain(ids: Sequence[int], start: int = 0) -> int:
+    """A ROS domain id of ``ids`` that no other process on this host holds, from ``start`` on; held (a lock
+    file under the temp directory, ``flock``: the kernel drops it when the process ends) until
+    :func:`release_domains`.  Two test suites or campaigns at once on one machine otherwise took the same
+    ids from the same sequence and their cells talked across."""
+    import fcntl
+    lock_dir = Path(tempfile.gettempdir()) / "fts_ros_domains"
+    lock_dir.mkdir(exist_ok=True)
+    for i in range(len(ids)):
+        d = ids[(start + i) % len(ids)]
+        f = open(lock_dir / f"{d}.lock", "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _claimed.append(f)
+        return d
+    raise RuntimeError(f"no ROS domain id in {ids[0]}-{ids[-1]} is free on this host")
+
+
+def release_domains() -> None:
+    """Give back every domain id this process claimed (a test's, at its end)."""
+    while _claimed:
+        _claimed.pop().close()
+
+
 def isolated_env(domain: int | None = None) -> dict:
     """A copy of os.environ for a private ROS domain on this host only (as test/rosutil.py's)."""
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain if domain is not None else DOMAINS[next(_domains) % len(DOMAINS)])
+    env["ROS_DOMAIN_ID"] = str(domain if domain is not None else claim_domain(DOMAINS, next(_domains)))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"

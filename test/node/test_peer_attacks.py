@@ -32,9 +32,9 @@ CTL = ["--ros-args", "--params-file", scenario(), "-p", "safety.supervisor_node:
 
 @pytest.fixture
 def env():
-    # ROS_DOMAIN_ID of the caller when given (a range set aside for this run), else a private one
-    dom = os.environ.get("ROS_DOMAIN_ID")
-    return isolated_env(int(dom) if dom and dom.isdigit() and int(dom) <= 232 else None)
+    # a private domain, claimed on this host (the caller's ROS_DOMAIN_ID was shared by every test of this file,
+    # and another suite running at the same time could be handed the same id)
+    return isolated_env()
 
 
 def enc_msg(k, stamp_ns=None, y=None):

@@ -35,7 +35,7 @@ LIVENESS = 15.0
 
 
 def test_reset_refused_while_stopped_reactivation_and_liveness():
-    env = isolated_env(227)
+    env = isolated_env()
     proc = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario(),
                                                      "-p", f"safety.liveness_timeout:={LIVENESS}"], env)
     probe = Probe(env)

@@ -27,7 +27,7 @@ def test_free_running_composed_cell_runs_the_realtime_loop_and_keeps_its_topics(
 
     from fts_control.ros import qos, stamps
 
-    env = isolated_env(175)
+    env = isolated_env()
     ns = "rt_cell"
     probe = Probe(env)
     enc, cmd, timing = [], [], {}
