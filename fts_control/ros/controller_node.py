@@ -450,6 +450,15 @@ class ControllerNode(LifecycleNode):
             import numpy as np
             self._timing_summary(n_it, np.frombuffer(buf, dtype=float, count=n), n, late, missing)
 
+    def finish_timing(self) -> None:
+        """The composed run ended: the open iteration's timing, summarized now (the index that would close it
+        may never come: the drive stops at the supervisor's last boundary, which this node, handed the newest
+        sample when behind, can see a sample later)."""
+        buf, n, late, missing = self.timing.take()
+        if n or missing:
+            import numpy as np
+            self._timing_summary(self.indexes + 1, np.frombuffer(buf, dtype=float, count=n), n, late, missing)
+
     def _timing_summary(self, iteration: int, chunk, n: int, late: int, missing: int) -> None:
         chunk = chunk.copy()                          # the log's buffer is reused at the next index
         self.timing_chunks.append(chunk)

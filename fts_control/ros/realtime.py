@@ -423,6 +423,8 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
         ordinary_scheduling()
         sys.setswitchinterval(old_si)
         slow.stop()
+        if sup.timing_source(sup._printed) is None:
+            ctl.finish_timing()           # the last row's iteration, which the controller had not closed
         sup.flush_timing()                # rows printed before the slow thread summarized their timing
         gc.enable()
         ctl.command_sink = None
