@@ -28,8 +28,24 @@ def install(tmp_path_factory):
     return ws / "install" / "fts_control"
 
 
+def _wait_or_dump(p, timeout):
+    """Its exit code; a node still running after ``timeout`` s is sent SIGABRT, so that its log holds every
+    thread's stack (PYTHONFAULTHANDLER: where the shutdown hung, seen once in a fresh-clone run)."""
+    try:
+        return p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGABRT)
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        return f"no exit {timeout} s after SIGINT (stacks in the log)"
+
+
 def installed_env(install):
     env = isolated_env()
+    env["PYTHONFAULTHANDLER"] = "1"
     env.pop("FTS_CONFIG_DIR", None)          # the installed share/ must be enough
     site = next((install / "lib").glob("python3*/site-packages"))
     env["PYTHONPATH"] = str(site) + os.pathsep + env.get("PYTHONPATH", "")
@@ -68,7 +84,7 @@ def test_installed_nodes_run_and_stop_cleanly_on_sigint(install, tmp_path):
     finally:
         for p in procs.values():
             p.send_signal(signal.SIGINT)
-        codes = {n: p.wait(timeout=15) for n, p in procs.items()}
+        codes = {n: _wait_or_dump(p, 15) for n, p in procs.items()}
     for n in logs:
         text = (tmp_path / f"{n}.log").read_text()
         assert codes[n] == 0, (n, codes[n], text)
