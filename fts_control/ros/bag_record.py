@@ -124,7 +124,7 @@ def record(out: str | Path, namespace: str = "", storage: str = "sqlite3", itera
         if credit is not None and rclpy.ok():
             credit.leave()
         writer.close()
-        process.shutdown_quietly()
+        process.shutdown_quietly(ex, node)
     print(f"recorded {state['messages']} messages into {out}", file=sys.stderr)
     return 0
 

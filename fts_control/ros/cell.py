@@ -65,12 +65,16 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
     from .supervisor_node import SupervisorNode
 
     rclpy.init(args=["fts_cell"] + args)
+    made: list = []
     try:
         try:
             sim = SimulatorNode(namespace=namespace)
+            made.append(sim)
             ctl = ControllerNode(namespace=namespace)
+            made.append(ctl)
             rt = realtime and not sim.lockstep
             sup = SupervisorNode(namespace=namespace, timing_columns=not sim.lockstep)
+            made.append(sup)
         except (P.ParameterError, ValueError) as exc:
             print(f"cell: {exc}", file=sys.stderr)
             return 2
@@ -78,6 +82,7 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
             print(f"cell: controller: {ctl.config_error or 'activation refused'}", file=sys.stderr)
             return 2
         ex = SingleThreadedExecutor()
+        made.insert(0, ex)              # (shut down before the nodes it holds are destroyed)
         for n in (sim, ctl, sup):
             ex.add_node(n)
         loop = (loop_class or inline_loop.InlineLoop)(ex, log=ctl.get_logger().error)
@@ -124,7 +129,7 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
-        process.shutdown_quietly()
+        process.shutdown_quietly(*made)
 
 
 def run_separate(args: list[str], namespace: str, env: dict | None = None) -> int:

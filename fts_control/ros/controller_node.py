@@ -210,7 +210,7 @@ class ControllerNode(LifecycleNode):
             def look() -> set:
                 infos = self.get_publishers_info_by_topic(topic)
                 if mode == "node":
-                    infos = [i for i in infos if f"{i.node_namespace.rstrip('/')}/{i.node_name}" == node]
+                    infos = [i for i in infos if message_info.node_fqn(i) == node]
                 return {message_info.gid_key(i.endpoint_gid) for i in infos}
             return look
         self.src_enc = SourceFilter(mode, publishers(self.sub_enc.topic_name, drive))

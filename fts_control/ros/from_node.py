@@ -11,8 +11,10 @@ against the GIDs that the ROS graph lists for that node's publishers on the topi
 (``get_publishers_info_by_topic``).  The graph names a new node a little after its data flows, and a
 latched message comes once: so a message of a GID the graph does not list yet is *held* (at most
 :data:`HOLD_MAX`, for at most :data:`HOLD_S`) and delivered, in order, as soon as the graph says it
-is the supervisor's; one of another node's publishers is dropped at once.  Every drop is counted
-(``rejected``, ``expired``, ``overflow``).
+is the supervisor's; one of another node's publishers is dropped at once.  An endpoint the graph lists with an
+unknown node (``_NODE_NAME_UNKNOWN_``: its node info has not come yet) counts as not listed: a CI run rejected
+the supervisor's own latched announcement that way, when the GID was classified as "another node" for good.
+Every drop is counted (``rejected``, ``expired``, ``overflow``).
 
 The subscription is raw and in an :class:`~fts_control.ros.inline_loop.InlineOnly` group, so the
 executor never takes it: :meth:`FromNode.drain` does, from a timer every ``period`` and from the
@@ -25,7 +27,7 @@ from collections import deque
 from typing import Any, Callable
 
 from .inline_loop import InlineOnly
-from .message_info import gid_key, taker
+from .message_info import gid_key, node_fqn, taker
 
 #: messages of not yet attributed publishers held at most (more: the oldest dropped, counted)
 HOLD_MAX = 32
@@ -116,7 +118,9 @@ class FromNode:
             except Exception:           # (a graph query during shutdown)
                 infos = []
             for i in infos:
-                name = f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                name = node_fqn(i)
+                if name is None:        # (not named yet: the message is held, and the graph asked again)
+                    continue
                 (self.allowed if name == self.source else self.others).add(gid_key(i.endpoint_gid))
             self.others -= self.allowed
             if gid in self.allowed:

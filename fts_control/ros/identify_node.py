@@ -46,7 +46,7 @@ from typing import Any
 
 from ..core import params as P
 from ..tools import identify as ident
-from . import qos, stamps
+from . import message_info, qos, stamps
 from .wire import JointStateWire, decode
 
 #: command joint name and layout (the contract's ``command``: position=[y_d], effort=[u])
@@ -340,12 +340,11 @@ def check_no_active_controller(node, command_topic: str, timeout: float) -> list
     t_end = time.monotonic() + timeout
     while True:
         infos = node.get_publishers_info_by_topic(command_topic)
-        if not any(i.node_name.startswith("_NODE_NAME_UNKNOWN") for i in infos) or time.monotonic() > t_end:
+        if all(message_info.node_fqn(i) is not None for i in infos) or time.monotonic() > t_end:
             break
         rclpy_spin(node, 0.05)
     for info in infos:
-        ns = info.node_namespace.rstrip("/")
-        fqn = f"{ns}/{info.node_name}"
+        fqn = message_info.node_fqn(info) or f"{info.node_namespace.rstrip('/')}/{info.node_name}"
         if fqn == me or fqn in [i.split(" ")[0] for i in idle]:
             continue
         # an active controller commands the drive, an inactive one still answers every sample (it ramps to

@@ -51,6 +51,19 @@ def gid_key(gid: Sequence[int] | bytes) -> int:
     return int.from_bytes(bytes(gid)[:16], "little")
 
 
+#: what the graph (rmw_dds_common's graph cache) names the node of an endpoint whose node info has not come yet
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+def node_fqn(info: Any) -> str | None:
+    """The fully qualified node name of a graph endpoint (``TopicEndpointInfo``); None while the graph does not
+    know it yet: DDS discovers an endpoint before its participant's node info arrives (then ROS says
+    ``_NODE_NAME_UNKNOWN_``), and such an endpoint is neither the node looked for nor another one."""
+    if info.node_name.startswith(UNKNOWN_NODE) or info.node_namespace.startswith("_NODE_NAMESPACE_UNKNOWN"):
+        return None
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
 _libs: tuple[Any, Any] | None = None
 
 

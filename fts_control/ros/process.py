@@ -33,15 +33,16 @@ def run_node(label: str, make: Callable[[], Any], argv: list[str] | None = None,
         return _startup_fault(label, exc)
     except _rclpy.RCLError as exc:      # rcl refused the arguments (a malformed --ros-args)
         return _startup_fault(label, exc)
+    made: list = []
     try:
-        node = make()
-        return _spin(node, prepare, done, finish)
+        made.append(make())
+        return _spin(made[0], prepare, done, finish, made)
     except (P.ParameterError, ValueError) as exc:
         return _startup_fault(label, exc)
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
-        shutdown_quietly()
+        shutdown_quietly(*made)
 
 
 def _check_params_files(args: list[str]) -> None:
@@ -56,8 +57,9 @@ def _startup_fault(label: str, exc: Exception) -> int:
     return 2
 
 
-def _spin(node: Any, prepare, done, finish) -> int:
+def _spin(node: Any, prepare, done, finish, made: list) -> int:
     ex = SingleThreadedExecutor()
+    made.append(ex)
     ex.add_node(node)
     loop = InlineLoop(ex, log=node.get_logger().error)
     node.callback_errors = loop.errors          # shown on the node's /diagnostics
@@ -75,10 +77,29 @@ def _spin(node: Any, prepare, done, finish) -> int:
     return 0
 
 
-def shutdown_quietly() -> None:
-    """rclpy.try_shutdown, which races with rclpy's own SIGINT handler: 'already called' is fine."""
+def shutdown_quietly(*owned: Any) -> None:
+    """Destroy ``owned`` (nodes, executors), shut rclpy down, then destroy the default context.
+
+    rclpy.try_shutdown races with rclpy's own SIGINT handler: 'already called' is fine.  The
+    explicit destroys are there because rclpy's shutdown leaves the DDS participant alive until
+    its objects are collected, and what is still alive when the process exits is deleted by
+    Fast DDS's factory destructor: a controller once spun there at 100 % CPU and never exited
+    after SIGINT (install test, fresh-clone CI; gdb: ``DomainParticipantImpl::disable``).
+    """
+    for thing in owned:
+        try:
+            if isinstance(thing, SingleThreadedExecutor):
+                thing.shutdown(timeout_sec=0.0)
+            else:
+                thing.destroy_node()
+        except Exception:         # (already destroyed, or shut down by the signal handler: nothing left to free)
+            pass
     try:
         if rclpy.ok():
             rclpy.try_shutdown()
     except _rclpy.RCLError:       # rcl_shutdown already called on the given context
+        pass
+    try:
+        rclpy.get_default_context().destroy()
+    except Exception:             # (an entity still holds it: it is freed with the process)
         pass

@@ -249,9 +249,9 @@ class SimulatorNode(Node):
         ns = self.get_namespace().rstrip("/")
         return {n if n.startswith("/") else f"{ns}/{n}" for n in names}
 
-    def _progress_publishers(self) -> dict[int, str]:
-        """GID -> fully qualified node of every publisher of ``progress`` in the graph."""
-        return {message_info.gid_key(i.endpoint_gid): f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+    def _progress_publishers(self) -> dict[int, str | None]:
+        """GID -> fully qualified node of every publisher of ``progress`` in the graph (None: not named yet)."""
+        return {message_info.gid_key(i.endpoint_gid): message_info.node_fqn(i)
                 for i in self.get_publishers_info_by_topic(self.sub_progress.topic_name)}
 
     def _counts(self, who: str, gid: int | None) -> bool:
@@ -263,14 +263,14 @@ class SimulatorNode(Node):
             return self._refuse(who, "not one of lockstep.acknowledger_nodes")
         if gid is not None:
             owner = self._ack_owner.get(gid)
-            if owner is None or "_UNKNOWN_" in owner:
+            if owner is None:
                 # not yet named in the graph (the endpoint is discovered before its node's info): look again
                 now = time.monotonic()
                 if now - self._ack_lookup_at >= 0.05:
                     self._ack_lookup_at = now
                     self._ack_owner = self._progress_publishers()
                     owner = self._ack_owner.get(gid)
-            if owner is None or "_UNKNOWN_" in owner:
+            if owner is None:
                 return False        # not named in the graph yet: not counted as a refusal (an acknowledger repeats)
             if owner != name:
                 # (an acknowledger's first message may come before the graph names it: it repeats -1)

@@ -94,8 +94,15 @@ class Drive:
                 if self.probe.spin_until(lambda s=stop_k: self.answered(s), 5.0):
                     break
                 got = {stamps.stamp_ns(m.header.stamp) for m in self.cmds}
+                phase_sent = -1
                 for k in range(start_k, stop_k):
                     if k * TS_NS not in got:
+                        # with the phase message that covers it, as the simulator does: one dropped while the
+                        # controller's graph did not name its publisher yet left the sample waiting for good
+                        kp = k - k % PHASE_EVERY
+                        if kp != phase_sent:
+                            self.pub_s.publish(spindle_msg(kp))
+                            phase_sent = kp
                         self.pub_e.publish(enc_msg(k))
             assert self.answered(stop_k), (len(self.cmds), stop_k)
         self.k += n

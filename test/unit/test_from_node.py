@@ -75,6 +75,17 @@ def test_a_message_the_graph_does_not_name_yet_is_held_then_delivered_in_order(r
     assert rig.f.drain() == 2 and rig.got == ["latched", "next"] and not rig.f.held
 
 
+def test_an_endpoint_the_graph_lists_with_an_unknown_node_is_held_not_dropped(rig):
+    """A CI run: the supervisor's latched announcement came while the graph listed its publisher under
+    ``_NODE_NAME_UNKNOWN_`` (its node info not there yet); it was dropped as another node's, for good."""
+    rig.node.graph = [("_NODE_NAMESPACE_UNKNOWN_", "_NODE_NAME_UNKNOWN_", LATE)]
+    rig.send("latched", LATE)
+    assert rig.f.drain() == 0 and len(rig.f.held) == 1 and rig.f.rejected == 0
+    rig.clock[0] += from_node.LOOKUP_PERIOD
+    rig.node.graph = [("/cell", "supervisor", LATE)]
+    assert rig.f.drain() == 1 and rig.got == ["latched"] and rig.f.rejected == 0
+
+
 def test_a_held_message_of_another_node_is_dropped_once_the_graph_names_it(rig):
     rig.send("{}", LATE)
     rig.f.drain()
