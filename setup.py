@@ -16,7 +16,7 @@ setup(
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config/profiles", glob("config/profiles/*.yaml")),
         (f"share/{PACKAGE}/config/toolpaths", glob("config/toolpaths/*.csv")),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.csv")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.csv") + glob("config/*.xml")),
     ],
     install_requires=["setuptools", "numpy", "pyyaml"],
     zip_safe=True,

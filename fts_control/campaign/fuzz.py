@@ -1,7 +1,7 @@
 """The fuzz campaign: random and malformed messages and calls from a peer on the cell's domain, kill -9 restarts.
 
     python -m fts_control.fuzz_report [--messages 10000] [--restarts 20] [--seed N] [--domain N]
-                                      [--details FILE] [--dds-profile FILE|none] [--restart-timeout S]
+                                      [--details FILE] [--dds-profile FILE|none] [--restart-timeout S] [--udp]
 
 The cell runs as three processes (:class:`~fts_control.campaign.processes.Cell`: simulator,
 controller with persistence, supervisor; no relay: the controller takes the simulator's topics
@@ -280,6 +280,7 @@ class FuzzResult:
     own_skipped: dict = field(default_factory=dict)
     node_status: dict = field(default_factory=dict)
     dds_profile: str = ""
+    discovery_range: str = ""
     fake_acknowledger: dict = field(default_factory=dict)
     spindle_ahead: dict = field(default_factory=dict)
     lost_to_restarts: int = 0
@@ -304,7 +305,8 @@ class FuzzResult:
                 "eta_violations": self.eta_violations, "campaign_errors": len(self.campaign_errors),
                 "fake_acknowledger_stalls": self.fake_acknowledger.get("stalled"),
                 "spindle_ahead_slows": self.spindle_ahead.get("slowed"),
-                "dds_profile": self.dds_profile, "seconds": round(self.seconds, 1)}
+                "dds_profile": self.dds_profile, "discovery_range": self.discovery_range,
+                "seconds": round(self.seconds, 1)}
 
     def details(self) -> dict:
         return {"totals": self.totals(), "fake_acknowledger": self.fake_acknowledger,
@@ -1024,7 +1026,8 @@ def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dic
     from .checks import warm_up
     t0 = time.monotonic()
     env = env if env is not None else isolated_env()
-    r = FuzzResult(dds_profile=env.get(DDS_PROFILE_VARIABLE, ""))
+    r = FuzzResult(dds_profile=env.get(DDS_PROFILE_VARIABLE, ""),
+                   discovery_range=env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", ""))
     rng = random.Random(seed)
     tmp = tempfile.TemporaryDirectory(prefix="fts_fuzz_") if workdir is None else None
     wd = Path(workdir or tmp.name)
@@ -1122,9 +1125,18 @@ def _reexec(env: dict, argv: list[str]) -> None:
     os.execve(sys.executable, [sys.executable, "-m", "fts_control.campaign.fuzz", *argv], env)
 
 
-def fuzz_env(domain: int | None = None, dds_profile: str | None = None) -> dict:
-    """The campaign's environment: a private domain on this host, the cell's Fast DDS profile (or ``none``)."""
+def fuzz_env(domain: int | None = None, dds_profile: str | None = None, udp: bool = False) -> dict:
+    """The campaign's environment: a private domain on this host, the cell's Fast DDS profile (or ``none``).
+
+    ``udp``: every process on UDP over the loopback only (``config/fastdds_udp.xml`` unless ``dds_profile``
+    names another file), without shared memory; the discovery range is then SUBNET, because under LOCALHOST
+    rmw_fastrtps replaces the profile's transports by shared memory + UDP (see that file's comment).
+    """
     env = isolated_env(domain)
+    if udp:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+        if not dds_profile:
+            dds_profile = str(ROOT / "config" / "fastdds_udp.xml")
     if dds_profile == "none":
         env[DDS_PROFILE_VARIABLE] = str(_empty_profile())
     elif dds_profile:
@@ -1159,8 +1171,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="skip the two single-message probes before the fuzzing (fake acknowledger, spindle ahead)")
     ap.add_argument("--restart-timeout", type=float, default=RESTART_TIMEOUT,
                     help="seconds a restarted controller has to send its first command (else: a failed restart)")
+    ap.add_argument("--udp", action="store_true",
+                    help="UDP on the loopback only, no shared memory (config/fastdds_udp.xml, discovery range SUBNET)")
     a = ap.parse_args(argv)
-    env = fuzz_env(a.domain, a.dds_profile)
+    env = fuzz_env(a.domain, a.dds_profile, a.udp)
     if a.domain is None:
         argv += ["--domain", env["ROS_DOMAIN_ID"]]
     if a.dds_profile is None:
@@ -1201,7 +1215,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"lifecycle recoveries   {dict(r.lifecycle_recoveries)}")
     if r.campaign_errors:
         print(f"campaign errors        {len(r.campaign_errors)}: {r.campaign_errors[:3]}")
-    print(f"DDS profile            {t['dds_profile'] or '(none)'}; campaign time {t['seconds']} s")
+    print(f"DDS profile            {t['dds_profile'] or '(none)'} (discovery range {t['discovery_range']}); "
+          f"campaign time {t['seconds']} s")
     if a.details:
         with open(a.details, "w") as f:
             json.dump(r.details(), f, indent=1, default=str)
