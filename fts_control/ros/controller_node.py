@@ -61,6 +61,8 @@ from .realtime_timing import TIMING_KEYS, ClockLine, TimingLog, summarize
 from .wire import JointStateWire, decode
 
 ROLES = P.roles("controller")   # its own parameters and the shared ones (core.params)
+#: an active controller without a single sample for longer than this says so (WARN on /diagnostics, one log line), s
+NO_SAMPLE_WARN_S = 5.0
 
 
 class ControllerNode(LifecycleNode):
@@ -282,6 +284,8 @@ class ControllerNode(LifecycleNode):
             self._last_wall = time.monotonic()
         self._reactivate = False
         self.active = True
+        self._active_since = time.monotonic()
+        self._no_sample_logged = False
         if self.safe.faulted:                        # lifecycle active, output held at the safe voltage
             self.get_logger().error(f"active, but the output stays at the safe voltage: fault latched "
                                     f"({self.safe.fault_reason}); ~/reset_fault")
@@ -680,8 +684,14 @@ class ControllerNode(LifecycleNode):
             values["saves"] = self.saver.stats.saved
             if self.saver.last_error is not None:
                 values["save_error"] = str(self.saver.last_error)
+        idle = self._no_sample_for()
+        if idle is not None:
+            values["no_sample_for_s"] = f"{idle:.1f}"
+            values["encoder_publishers_in_graph"] = self.sub_enc.get_publisher_count()
         if self.safe.faulted:
             level, msg = DiagnosticStatus.ERROR, f"FAULT (latched): {s['fault_reason']}"
+        elif idle is not None:
+            level, msg = DiagnosticStatus.WARN, self._no_sample_message(idle, values["encoder_publishers_in_graph"])
         elif self.callback_errors.total:
             level, msg = DiagnosticStatus.WARN, f"{self.callback_errors.total} messages or calls refused by an error"
         elif self.skipped_boundaries:
@@ -708,6 +718,31 @@ class ControllerNode(LifecycleNode):
             level, msg = DiagnosticStatus.OK, "active" if self.active else "inactive (safe voltage)"
         return DiagnosticStatus(level=level, name=name, message=msg, hardware_id="fts_control",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def _no_sample_for(self) -> float | None:
+        """Seconds active without a single encoder sample, once that is more than :data:`NO_SAMPLE_WARN_S`."""
+        if not self.active or self.samples:
+            return None
+        idle = time.monotonic() - getattr(self, "_active_since", time.monotonic())
+        return idle if idle > NO_SAMPLE_WARN_S else None
+
+    def _no_sample_message(self, idle: float, publishers: int) -> str:
+        """WARN text (logged once per activation): a controller that waits is not silent about it.
+
+        The fuzz campaign's failed restarts had this state with every status OK: active, in the graph, yet no
+        sample and no drive publisher discovered, because the process received nothing at all (Fast DDS's
+        shared-memory port of the killed predecessor: README, Restart)."""
+        topic = self.sub_enc.topic_name
+        if publishers:
+            msg = f"active {idle:.0f} s, no encoder sample yet ({publishers} publishers of {topic} matched)"
+        else:
+            msg = (f"active {idle:.0f} s, no encoder sample and no publisher of {topic} discovered: the drive is "
+                   "not running, or this process receives nothing (after a kill -9 of its predecessor: "
+                   "README, Restart; config/fastdds_udp.xml)")
+        if not getattr(self, "_no_sample_logged", True):
+            self._no_sample_logged = True
+            self.get_logger().warning(msg)
+        return msg
 
     def _timing_values(self) -> dict:
         """Issue 12: late commands (own measure), the last iteration's latency figures, the deferred update."""

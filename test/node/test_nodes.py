@@ -257,3 +257,36 @@ def test_controller_reports_a_boundary_it_could_not_learn(env):
         probe.close()
         stop(proc)
     assert "learning skipped" in proc.stdout.read()
+
+
+def test_an_active_controller_without_samples_says_so(env):
+    """Active 5 s without a sample (the fuzz campaign's failed restarts: every status OK): WARN naming what is
+    missing, logged once; the first samples end it."""
+    proc = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario()], env)
+    probe = Probe(env)
+    try:
+        diags, got = [], []
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
+            (st.level, st.message, {kv.key: kv.value for kv in st.values})
+            for st in m.status if st.name == "/controller"), qos.QOS_DIAG)
+        probe.node.create_subscription(JointState, "command", got.append, qos.QOS_SAMPLES)
+        assert probe.spin_until(lambda: any("no_sample_for_s" in v for _, _, v in diags), 60), diags[-1:]
+        lvl, msg, v = next(d for d in diags if "no_sample_for_s" in d[2])
+        assert lvl in (b"\x01", 1) and "no publisher of /encoder discovered" in msg, (lvl, msg)
+        assert v["encoder_publishers_in_graph"] == "0" and float(v["no_sample_for_s"]) > 5.0, v
+        pub_e = probe.node.create_publisher(JointState, "encoder", qos.QOS_SAMPLES)
+        pub_s = probe.node.create_publisher(JointState, "spindle", qos.QOS_PHASE)
+        wait_matched(probe, pub_e)
+        wait_matched(probe, pub_s)
+        for k in range(0, 100):
+            if k % 10 == 0:
+                pub_s.publish(spindle_msg(k))
+            pub_e.publish(enc_msg(k, 20e-6 * math.sin(20 * W * k * 1e-4)))
+        assert probe.spin_until(lambda: len(got) >= 100, 60), len(got)
+        n = len(diags)
+        assert probe.spin_until(lambda: len(diags) > n + 1, 30)
+        assert "no_sample_for_s" not in diags[-1][2], diags[-1]
+    finally:
+        probe.close()
+        stop(proc)
+    assert proc.stdout.read().count("no encoder sample and no publisher") == 1
