@@ -82,7 +82,7 @@ def run_composed(args: list[str], namespace: str, loop_class: type | None = None
             print(f"cell: controller: {ctl.config_error or 'activation refused'}", file=sys.stderr)
             return 2
         ex = SingleThreadedExecutor()
-        made.insert(0, ex)              # (shut down before the nodes it holds are destroyed)
+        made.append(ex)
         for n in (sim, ctl, sup):
             ex.add_node(n)
         loop = (loop_class or inline_loop.InlineLoop)(ex, log=ctl.get_logger().error)

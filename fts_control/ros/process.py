@@ -86,7 +86,8 @@ def shutdown_quietly(*owned: Any) -> None:
     Fast DDS's factory destructor: a controller once spun there at 100 % CPU and never exited
     after SIGINT (install test, fresh-clone CI; gdb: ``DomainParticipantImpl::disable``).
     """
-    for thing in owned:
+    # executors first: they hold the nodes
+    for thing in sorted(owned, key=lambda t: not isinstance(t, SingleThreadedExecutor)):
         try:
             if isinstance(thing, SingleThreadedExecutor):
                 thing.shutdown(timeout_sec=0.0)
