@@ -42,7 +42,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from ..core import params as P
 from ..tools import identify as ident
@@ -227,6 +227,16 @@ class RosDrive:
                 if self._status_at_start is None:     # the counts before (the first status seen)
                     self._status_at_start = self.drive_status
 
+    def command_publishers(self, timeout: float = 3.0) -> list[str] | None:
+        """The nodes that command the drive in the drive's own view (its ``command_publishers`` on /diagnostics):
+        a process that just started may not have discovered them yet (a CI run on a loaded host identified
+        beside an inactive controller that the tool's graph did not list yet).  None: the drive does not say."""
+        t_end = time.monotonic() + timeout
+        while "command_publishers" not in self.drive_status and time.monotonic() < t_end:
+            self._spin(0.05)
+        text = self.drive_status.get("command_publishers")
+        return None if text is None else [n for n in text.split(",") if n]
+
     def command_faults(self, timeout: float = 3.0) -> tuple[int, int] | None:
         """(late, missing) commands the drive counted during the measurement, from its ``/diagnostics``
         (a status from after the last sample; None when the drive says nothing within ``timeout``)."""
@@ -327,10 +337,13 @@ def read_drive(node, drive_fqn: str, timeout: float) -> DriveInfo:
     return info
 
 
-def check_no_active_controller(node, command_topic: str, timeout: float) -> list[str]:
+def check_no_active_controller(node, command_topic: str, timeout: float,
+                               drive_view: Callable[[], list[str] | None] | None = None) -> list[str]:
     """Refuse (DriveError) while another node publishes ``command_topic`` and is not an unconfigured lifecycle node.
 
-    Returns the silent lifecycle publishers found (e.g. a cleaned-up controller), for the log.
+    The publishers are those of this node's graph and, with ``drive_view``, those the drive itself names (its
+    view is complete; this process may have joined a moment ago).  Returns the silent lifecycle publishers
+    found (e.g. a cleaned-up controller), for the log.
     """
     from lifecycle_msgs.srv import GetState
 
@@ -343,8 +356,9 @@ def check_no_active_controller(node, command_topic: str, timeout: float) -> list
         if all(message_info.node_fqn(i) is not None for i in infos) or time.monotonic() > t_end:
             break
         rclpy_spin(node, 0.05)
-    for info in infos:
-        fqn = message_info.node_fqn(info) or f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+    names = [message_info.node_fqn(i) or f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+    names += [n for n in ((drive_view() if drive_view is not None else None) or []) if n not in names]
+    for fqn in names:
         if fqn == me or fqn in [i.split(" ")[0] for i in idle]:
             continue
         # an active controller commands the drive, an inactive one still answers every sample (it ramps to
@@ -463,7 +477,7 @@ def identify_ros(node, drive_fqn: str, cfg: ident.SweepConfig, *, timeout: float
     t_end = time.monotonic() + 1.0
     while time.monotonic() < t_end and node.count_subscribers(command) < 1:
         rclpy_spin(node, 0.05)
-    check_no_active_controller(node, command, timeout)
+    check_no_active_controller(node, command, timeout, drive_view=lambda: drive.command_publishers(min(timeout, 3.0)))
     drive.wait_for_drive(timeout)
     if info.mode != "lockstep":
         drive.skipped = drive.skip_backlog()

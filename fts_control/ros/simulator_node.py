@@ -249,6 +249,14 @@ class SimulatorNode(Node):
         ns = self.get_namespace().rstrip("/")
         return {n if n.startswith("/") else f"{ns}/{n}" for n in names}
 
+    def _command_publishers(self) -> list[str]:
+        """The nodes that publish ``command`` to this drive, as its graph names them (not yet named: left out)."""
+        try:
+            infos = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
+        except Exception:                   # (a graph query during shutdown)
+            return []
+        return sorted({n for n in (message_info.node_fqn(i) for i in infos) if n is not None})
+
     def _progress_publishers(self) -> dict[int, str | None]:
         """GID -> fully qualified node of every publisher of ``progress`` in the graph (None: not named yet)."""
         return {message_info.gid_key(i.endpoint_gid): message_info.node_fqn(i)
@@ -503,7 +511,10 @@ class SimulatorNode(Node):
                   "slowest_acknowledged": self._min_acked, "credit_waits": self.credit_waits,
                   "credit_wait_s": f"{self.credit_wait_s:.3f}", "acknowledgers_lost": self.ackers_lost,
                   "acknowledgers_timed_out": self.ackers_timed_out, "rejected.progress": self.progress_rejected,
-                  "progress_source_check": "gid" if self._ack_taker.available else self._ack_taker.reason}
+                  "progress_source_check": "gid" if self._ack_taker.available else self._ack_taker.reason,
+                  # who commands this drive, in its own (long-established) view of the graph: a tool that just
+                  # joined (identify) may not have discovered them yet
+                  "command_publishers": ",".join(self._command_publishers())}
         return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}", message=msg,
                                 hardware_id="fts_sim",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])

@@ -114,3 +114,32 @@ def test_refused_only_without_the_applied_voltage_and_with_late_commands():
         check_applied("/d/simulator", "free_running", 9494, (120, 300), 9494)
     with pytest.raises(DriveError, match="did not report on /diagnostics"):
         check_applied("/d/simulator", "free_running", 9494, None, 9494)
+
+
+def test_a_commander_only_the_drive_names_is_asked_too(monkeypatch):
+    """A CI run on a loaded host: identify's own graph did not list the inactive controller yet, so it
+    identified beside it.  The drive's view (its ``command_publishers``) names it: it is asked and refused."""
+    from types import SimpleNamespace
+
+    from fts_control.ros import identify_node
+
+    class Graphless:
+        def get_fully_qualified_name(self):
+            return "/idi/identify"
+
+        def get_publishers_info_by_topic(self, topic):
+            return [SimpleNamespace(node_namespace="/idi", node_name="identify", endpoint_gid=[0] * 16)]
+
+    asked = []
+
+    def call(node, srv, name, req, timeout):
+        asked.append(name)
+        return SimpleNamespace(current_state=SimpleNamespace(label="inactive"))
+    monkeypatch.setattr(identify_node, "_call", call)
+    monkeypatch.setattr(identify_node, "rclpy_spin", lambda node, timeout: None)
+    with pytest.raises(DriveError, match="/idi/controller is inactive"):        # (timeout 0: asked once)
+        identify_node.check_no_active_controller(Graphless(), "/idi/command", 0.0,
+                                                 drive_view=lambda: ["/idi/controller", "/idi/identify"])
+    assert asked == ["/idi/controller/get_state"]
+    # without the drive's view (a drive that does not say): this tool's own graph only, nothing to refuse
+    assert identify_node.check_no_active_controller(Graphless(), "/idi/command", 0.0, drive_view=lambda: None) == []
