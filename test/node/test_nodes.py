@@ -278,11 +278,23 @@ def test_an_active_controller_without_samples_says_so(env):
         pub_s = probe.node.create_publisher(JointState, "spindle", qos.QOS_PHASE)
         wait_matched(probe, pub_e)
         wait_matched(probe, pub_s)
+        def send(k):
+            pub_e.publish(enc_msg(k, 20e-6 * math.sin(20 * W * k * 1e-4)))
+
+        def unanswered():
+            done = {stamps.stamp_ns(m.header.stamp) for m in got}
+            return [k for k in range(100) if k * TS_NS not in done]
         for k in range(0, 100):
             if k % 10 == 0:
                 pub_s.publish(spindle_msg(k))
-            pub_e.publish(enc_msg(k, 20e-6 * math.sin(20 * W * k * 1e-4)))
-        assert probe.spin_until(lambda: len(got) >= 100, 60), len(got)
+            send(k)
+        for _ in range(12):         # what a loaded host lost is sent again, with its phase, as the simulator does
+            if probe.spin_until(lambda: not unanswered(), 5.0):
+                break
+            for k in unanswered():
+                pub_s.publish(spindle_msg(k - k % 10))
+                send(k)
+        assert not unanswered(), unanswered()[:10]
         n = len(diags)
         assert probe.spin_until(lambda: len(diags) > n + 1, 30)
         assert "no_sample_for_s" not in diags[-1][2], diags[-1]
