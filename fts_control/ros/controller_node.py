@@ -298,16 +298,21 @@ class ControllerNode(LifecycleNode):
         self.active = False                          # samples now ramp to the safe voltage
         self._reactivate = True
         self.get_logger().info(f"inactive: output ramps to {self.p['safety.safe_voltage']} V")
+        # at once, not at the next 1 s status: a peer's deactivate 0.3 s before a kill left an iteration of
+        # safe-voltage samples (3.7 um rms) under statuses that all said output on (fuzz, --udp seed 11)
+        self.publish_diagnostics()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._close_saver()
         self.core = self.safe = None
+        self.publish_diagnostics()
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False
         self._close_saver()
+        self.publish_diagnostics()
         return TransitionCallbackReturn.SUCCESS
 
     def _close_saver(self) -> None:
