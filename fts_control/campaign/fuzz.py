@@ -65,6 +65,8 @@ from ..core import params as P
 from .harness import DISCOVERY_VARIABLES
 from .processes import ROOT, Cell, isolated_env
 
+#: actions listed at most for one silent runaway (``explain``)
+MAX_LISTED = 200
 #: the Fast DDS profile variable (see config/fastdds.xml and fts_control.ros.inline_loop.use_cell_dds_profile)
 DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: commands stopped this long (wall) while every node lives: a stall (the controller may wait lockstep.wait = 5 s)
@@ -862,7 +864,13 @@ class Fuzzer:
                 if "tool_path" not in topic:
                     continue
             listed.append(f"{t - t0:+.2f} s {what}")
-        return {"messages": dict(msgs), "actions": listed[:60], "actions_left_off": max(len(listed) - 60, 0)}
+        # the calls that only asked (describe, get, list) are left off first: an iteration of a busy run held
+        # 147 actions, and the 60 kept then ended before the action that mattered (fuzz --udp seed 6)
+        asking = ("/describe_parameters", "/get_parameter_types", "/get_parameters", "/list_parameters",
+                  "/get_available_", "/get_state", "/get_transition_graph", "/get_type_description")
+        kept = [a for a in listed if not (" call " in a and any(q in a for q in asking))]
+        return {"messages": dict(msgs), "actions": kept[:MAX_LISTED],
+                "actions_left_off": len(listed) - len(kept[:MAX_LISTED])}
 
     def controller_in_graph(self) -> dict:
         """What this process sees of the controller in the ROS graph (a restart that did not come back)."""
