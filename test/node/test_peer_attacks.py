@@ -646,11 +646,13 @@ def test_an_acknowledger_that_never_advances_holds_the_cell_for_a_bounded_time(e
     a = Acker(env, "lockstep.ack_timeout:=1.0")
     try:
         a.start()
+        # (on a starved host the probe itself can be late by more than the 1 s before the hang: counted from here)
+        before = int(a.diag[-1][2].get("acknowledgers_timed_out", "0")) if a.diag else 0
         a.acking = False                                              # hung: it takes samples, says nothing
         at = max(a.enc)
         assert a.run(at + 20 * a.WINDOW), (at, max(a.enc))            # held ~1 s, then released
-        lvl, msg, v = a.status(lambda lvl, msg, v: v.get("acknowledgers_timed_out") == "1")
-        assert lvl == DiagnosticStatus.WARN and "1 acknowledgers timed out" in msg, msg
+        lvl, msg, v = a.status(lambda lvl, msg, v: int(v.get("acknowledgers_timed_out", "0")) > before)
+        assert lvl == DiagnosticStatus.WARN and f"{v['acknowledgers_timed_out']} acknowledgers timed out" in msg, msg
         assert v["acknowledgers_lost"] == "0" and v["rejected.progress"] == "0", v
         a.acking = True                                               # it advances again: it counts again
         lvl, msg, v = a.status(lambda lvl, msg, v: v.get("acknowledgers") == "/probe@test")
