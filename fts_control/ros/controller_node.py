@@ -71,6 +71,8 @@ class ControllerNode(LifecycleNode):
         guards.refuse_invalid_transitions(self)      # an invalid transition is refused, never raised
         self.callback_errors = guards.CallbackErrors()   # the loop's own, once it runs
         self.bad_boundaries = 0                          # iteration_boundary messages refused
+        self._active_since = 0.0                         # monotonic time of the last activation
+        self._no_sample_logged = True                    # the no-sample WARN logged for this activation
         self.start_errors: list[str] = []
         # reconfigurable: the non-live parameters (safety limits...) are set while unconfigured, read at configure
         self.p = parameters.declare_parameters(self, ROLES, errors=self.start_errors, reconfigurable=True)
@@ -728,7 +730,7 @@ class ControllerNode(LifecycleNode):
         """Seconds active without a single encoder sample, once that is more than :data:`NO_SAMPLE_WARN_S`."""
         if not self.active or self.samples:
             return None
-        idle = time.monotonic() - getattr(self, "_active_since", time.monotonic())
+        idle = time.monotonic() - self._active_since
         return idle if idle > NO_SAMPLE_WARN_S else None
 
     def _no_sample_message(self, idle: float, publishers: int) -> str:
@@ -744,7 +746,7 @@ class ControllerNode(LifecycleNode):
             msg = (f"active {idle:.0f} s, no encoder sample and no publisher of {topic} discovered: the drive is "
                    "not running, or this process receives nothing (after a kill -9 of its predecessor: "
                    "README, Restart; config/fastdds_udp.xml)")
-        if not getattr(self, "_no_sample_logged", True):
+        if not self._no_sample_logged:
             self._no_sample_logged = True
             self.get_logger().warning(msg)
         return msg
