@@ -40,6 +40,8 @@ ROOT = Path(__file__).resolve().parents[2]
 LATE_TARGET = 0.001          # late + missing, quiet machine
 HOG_TARGET = 0.01            # late + missing, with a CPU hog
 P99_TARGET_US = 60.0
+#: the highest ROS_DOMAIN_ID Fast DDS accepts with the default port mapping
+MAX_DOMAIN_ID = 232
 E_RMS_RATIO_TARGET = 1.5
 
 
@@ -102,7 +104,7 @@ def separate_fraction(rate: float, domain: int, timeout: float = 300.0) -> dict:
     out = p.stdout + p.stderr
     m = re.search(r"done: (\d+) samples, \d+ samples/s, (\d+) missing, (\d+) late", out)
     if not m:
-        return {"rate_factor": rate, "error": f"no simulator summary (exit {p.returncode})"}
+        return {"rate_factor": rate, "error": f"no simulator summary (exit {p.returncode}): {out.strip()[-300:]}"}
     n, miss, late = (int(x) for x in m.groups())
     return {"rate_factor": rate, "samples": n, "missing": miss, "late": late,
             # a late command was missing at its deadline too (the DAC held): each such sample once
@@ -159,6 +161,12 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.worker:
         return worker(a.worker, a.iterations, a.rate_factor, a.cpu)
+    rates = [float(x) for x in a.separate.split(",") if x.strip()]
+    last = a.domain + 3 + len(rates) - 1 if rates else a.domain + (2 if a.hog else 1)
+    if a.domain < 0 or last > MAX_DOMAIN_ID:
+        # each run takes its own domain (a.domain + 0, 1, 2, 3...): one past 232 failed every run with exit 1
+        ap.error(f"--domain (or ROS_DOMAIN_ID) {a.domain}: this run needs domains {a.domain}..{last}, "
+                 f"valid ones are 0..{MAX_DOMAIN_ID}")
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(f"# bench_realtime {stamp}, {platform.machine()}, {os.cpu_count()} CPUs, "
           f"CPython {platform.python_version()}, ILC-ASMC, nominal, {a.iterations} iterations, "
@@ -209,7 +217,6 @@ def main(argv: list[str] | None = None) -> int:
                                                     "max_latency_us", "unlearned_late_iterations")})
         out["hog_e_rms_nm_it10"] = _last_true(hr)
     if a.separate:
-        rates = [float(x) for x in a.separate.split(",") if x.strip()]
         sep = []
         for i, r in enumerate(rates):
             loads[f"separate_{r:g}"] = load()

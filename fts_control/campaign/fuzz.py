@@ -277,6 +277,7 @@ class FuzzResult:
     violations: list[str] = field(default_factory=list)
     eta_violations: int = 0
     silent_runaways: list[dict] = field(default_factory=list)
+    runaways_while_killed: list[dict] = field(default_factory=list)
     outputs_checked: int = 0
     iterations_measured: int = 0
     own_skipped: dict = field(default_factory=dict)
@@ -294,6 +295,7 @@ class FuzzResult:
         return {"messages": self.messages, "calls": self.calls, "node_deaths": len(self.node_deaths),
                 "out_of_range_outputs": self.out_of_range_outputs, "slew_violations": self.slew_violations,
                 "silent_runaways": len(self.silent_runaways),
+                "runaways_while_killed": len(self.runaways_while_killed),
                 "restart_seconds_max": round(max(rs), 2) if rs and not failed else None,
                 "restarts": len(self.restarts), "restarts_failed": len(failed),
                 "restart_seconds": [round(x, 2) for x in rs],
@@ -318,7 +320,8 @@ class FuzzResult:
                 "restarts": self.restarts,
                 "accepted_parameters": dict(self.accepted_parameters),
                 "lifecycle_recoveries": dict(self.lifecycle_recoveries), "violations": self.violations,
-                "silent_runaways": self.silent_runaways, "campaign_errors": self.campaign_errors,
+                "silent_runaways": self.silent_runaways, "runaways_while_killed": self.runaways_while_killed,
+                "campaign_errors": self.campaign_errors,
                 "own_messages_skipped": self.own_skipped, "node_status": self.node_status}
 
 
@@ -827,6 +830,7 @@ class Fuzzer:
         ok = h.run_until(lambda: len(h.mon.u) > n0 or not ctl.alive(), self.restart_timeout)
         h.remove_poller(poller)
         back = ok and len(h.mon.u) > n0
+        h.mon.dead.append((t_kill, time.monotonic() if back else math.inf))
         rec = {"reason": reason, "exit_code": code, "down_s": round(t0 - t_kill, 2),
                "seconds": round(time.monotonic() - t0, 3) if back else None,
                "generation": ctl.generation, "started_wall": t0_wall,
@@ -1106,6 +1110,11 @@ def run_fuzz(messages: int = 10_000, restarts: int = 20, seed: int = 1, env: dic
         r.violations = list(mon.violations)
         r.eta_violations = mon.eta_violations
         r.silent_runaways = mon.silent_runaways()
+        # shown apart, not hidden: the iterations that ran away while the campaign had the controller killed
+        r.runaways_while_killed = [x for x in mon.silent_runaways(dead=False)
+                                   if x["iteration"] not in {y["iteration"] for y in r.silent_runaways}]
+        for x in r.silent_runaways:          # the controller's statuses that judged it (level, output on)
+            x["statuses"] = mon.statuses_between(x["t"] - x["seconds"], x["t"])
         for x in r.silent_runaways:          # what the campaign did in that iteration (and the second before it)
             x["campaign_did"] = fz.explain(x["t"] - x["seconds"] - 1.0, x["t"])
         r.outputs_checked = len(mon.u)
@@ -1212,6 +1221,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{did.get('messages')}")
         for act in did.get("actions", [])[:25]:
             print(f"      {act}")
+        for st in x.get("statuses", []):
+            print(f"      status +{st['t']} s: level {st['level']}, output_on {st.get('output_on', '-')}, "
+                  f"active {st.get('active', '-')}: {st['message'][:80]}")
+    print(f"runaways while killed  {t['runaways_while_killed']}  (the campaign had killed the controller: its "
+          "status stale, not judged)")
+    for x in r.runaways_while_killed:
+        print(f"   iteration {x['iteration']}: e_rms {x['e_rms_true_nm']} nm over {x['seconds']} s")
     print(f"stalls                 {t['stalls']}")
     for s in r.stalls[:5]:
         print(f"  {s['seconds']} s, controller {s['controller_state']}, released by {s['released_by'] or 'nothing'}; "

@@ -93,6 +93,8 @@ class Monitor:
         self.others_time: dict[str, float] = {}
         self.metrics: list[tuple[float, dict]] = []
         self.stalls: list[tuple[float, float]] = []   # (monotonic arrival, s without a new sample at most)
+        #: [kill, first command again] (monotonic) of every controller the campaign killed (silent_runaways)
+        self.dead: list[tuple[float, float]] = []
         self._t_answered = math.nan                   # relay's forward time of the last sample answered
 
     def on_command(self, raw: bytes) -> None:
@@ -161,19 +163,33 @@ class Monitor:
                 "eta_violations": self.eta_violations, "uilc_nonfinite": self.uilc_nonfinite,
                 "states": self.states, "metrics": len(self.metrics), "holds_seen": self.holds_seen}
 
+    def statuses_between(self, t0: float, t1: float) -> list[dict]:
+        """The controller's statuses that judge [t0, t1] (the one in effect at t0, those in it, the first after):
+        seconds from t0, level, message and what says whether the output is on."""
+        times = [t for t, _ in self.diags]
+        lo = max(bisect.bisect_right(times, t0) - 1, 0)
+        hi = min(bisect.bisect_right(times, t1), len(times) - 1)
+        keys = ("active", "output_on", "state", "fault_reason", "samples", "learning")
+        return [{"t": round(t - t0, 2), "level": d["_level"], "message": d.get("_message", ""),
+                 **{k: d[k] for k in keys if k in d}} for t, d in self.diags[lo:hi + 1]]
+
     def longest_stall(self, t0: float, t1: float = math.inf) -> float:
         """The longest stall (see the module) of a command that arrived in [t0, t1), s (0 if none logged)."""
         return max((d for t, d in self.stalls if t0 <= t < t1), default=0.0)
 
-    def silent_runaways(self, limit_nm: float = RUNAWAY_E_RMS_NM) -> list[dict]:
+    def silent_runaways(self, limit_nm: float = RUNAWAY_E_RMS_NM, dead: bool = True) -> list[dict]:
         """The iterations of this run that ran away while the controller said OK (:func:`silent_runaways`);
-        those in which the relay opened the loop itself are the injection's (``Relay.open_loop``)."""
+        those in which the relay opened the loop itself are the injection's (``Relay.open_loop``), those in
+        which the campaign had killed the controller (``dead``, :attr:`dead`: it said nothing then) are not judged
+        unless ``dead`` is False."""
         return silent_runaways(self.metrics, self.diags, limit_nm,
-                               self.relay.open_loop if self.relay is not None else ())
+                               self.relay.open_loop if self.relay is not None else (),
+                               self.dead if dead else ())
 
 
 def silent_runaways(metrics: list[tuple[float, dict]], diags: list[tuple[float, dict]],
-                    limit_nm: float = RUNAWAY_E_RMS_NM, injected: Sequence[Sequence[int]] = ()) -> list[dict]:
+                    limit_nm: float = RUNAWAY_E_RMS_NM, injected: Sequence[Sequence[int]] = (),
+                    dead: Sequence[Sequence[float]] = ()) -> list[dict]:
     """The iterations whose measured or true e_rms exceeded ``limit_nm`` while the controller said OK.
 
     ``metrics`` and ``diags`` are (arrival time, fields) in arrival order, as the monitor keeps them.
@@ -187,6 +203,9 @@ def silent_runaways(metrics: list[tuple[float, dict]], diags: list[tuple[float, 
     Neither is one whose stamps (``_stamp_ns`` of the metrics before it and its own) hold an interval
     of ``injected`` ([first, last] stamp, ns): the loop was opened there by the injection itself (samples
     dropped while the DAC held, bad samples answered with the held output), its error is the fault's.
+    Nor one that overlaps a ``dead`` interval ([kill, first command again], arrival times): the controller
+    did not run, so it said nothing; its last status is stale, not an OK about that iteration (a diagnostics
+    aggregator shows it stale).
     """
     out = []
     times = [t for t, _ in diags]
@@ -205,6 +224,8 @@ def silent_runaways(metrics: list[tuple[float, dict]], diags: list[tuple[float, 
         hi = bisect.bisect_right(times, t)               # the first status after the end
         start, t_prev = t_prev, t
         if not worst > limit_nm or lo < 0 or hi >= len(times):
+            continue
+        if any(a <= t and b >= start for a, b in dead):
             continue
         if all(diags[i][1]["_level"] < ERROR_LEVEL and diags[i][1].get("output_on", "True") == "True"
                for i in range(lo, hi + 1)):

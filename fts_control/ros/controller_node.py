@@ -662,9 +662,12 @@ class ControllerNode(LifecycleNode):
     def status(self) -> DiagnosticStatus:
         name = self.get_fully_qualified_name()
         if self.safe is None:
+            # no law, no command: the drive holds its last output; say so, or a monitor reads the output as on
             return DiagnosticStatus(level=DiagnosticStatus.ERROR if self.config_error else DiagnosticStatus.WARN,
                                     name=name, hardware_id="fts_control",
-                                    message=self.config_error or "not configured")
+                                    message=self.config_error or "not configured",
+                                    values=[KeyValue(key="output_on", value="False"),
+                                            KeyValue(key="active", value="False")])
         c, s = self.core, self.safe.status()
         values = {"law": c.law_name, "active": self.active, "samples": self.samples, "learning": c.learning,
                   "learned_iterations": c.learned + self.loaded_iterations, "boundaries": c.boundaries,

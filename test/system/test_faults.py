@@ -274,6 +274,11 @@ def test_silent_runaways_count_iterations_over_the_limit_while_the_status_was_ok
     assert [x["iteration"] for x in silent_runaways(stamped, diags, 1000.0, [[4_500_000_000, 4_501_000_000]])] == [2]
     assert [x["iteration"] for x in silent_runaways(stamped, diags, 1000.0, [[5_000_000_001, 5_100_000_000]])] \
         == [2, 5]
+    # an iteration during which the campaign had the controller killed ([kill, back] in arrival time) is not
+    # judged: the dead controller said nothing, its last OK is stale; the iterations beside it still are
+    assert [x["iteration"] for x in silent_runaways(metrics, diags, 1000.0, dead=[(4.2, 4.6)])] == [2]
+    assert [x["iteration"] for x in silent_runaways(metrics, diags, 1000.0, dead=[(3.0, 3.9)])] == [2, 5]
+    assert [x["iteration"] for x in silent_runaways(metrics, diags, 1000.0, dead=[(1.9, 2.1)])] == [5]
 
 
 def test_silent_runaways_are_measured_on_a_running_cell(cell):
