@@ -88,8 +88,8 @@ TOPIC_WEIGHTS = {"encoder": 20, "spindle": 14, "command": 9, "progress": 3, "ite
 CALL_SHARE = 0.15
 SPECIAL_FLOATS = (math.nan, -math.nan, math.inf, -math.inf, 0.0, -0.0, 1e308, -1e308, 5e-324, 1e-3, -1e-3, 1e-6,
                   2 * math.pi, 2 * math.pi - 1e-12, 7.0, -1.0, 1e6, 2.0 ** 53, 1e-9, 20e-6)
-KNOWN_NAMES = ("fts_z", "fts_z_true", "spindle", "fts_piezo", "iteration", "revolution", "learn", "taken", "",
-               "fts_piezo_relay_hold", "eta_hat")
+KNOWN_NAMES = ("fts_z", "fts_z_true", "spindle", "fts_piezo", "iteration", "revolution", "learn", "path_from",
+               "taken", "", "fts_piezo_relay_hold", "eta_hat")
 PATHS = ("/etc/passwd", "../../../../etc/hostname", "/dev/zero", "/dev/urandom", "/proc/self/mem",
          "toolpaths/sine20.csv", "config/toolpaths/sine20.csv", "/tmp", "", "nonexistent.csv", "x" * 5000,
          "toolpaths/../../../etc/shadow")

@@ -290,6 +290,26 @@ class Controller:
         """Switch to ``path`` at the next spindle index (learning of the finishing iteration goes to the old one)."""
         self._pending_path = path
 
+    @property
+    def pending_path(self) -> reference.ToolPath | None:
+        """The path requested for the next index (None: none)."""
+        return self._pending_path
+
+    def switch_path_now(self, path: reference.ToolPath) -> None:
+        """Switch to ``path`` at this sample, mid-revolution: it is already in effect where the error is measured.
+
+        A controller that (re)started after the supervisor switched the path gets that switch's announcement
+        late (latched): waiting for the next index, it tracked its configured path for a revolution while
+        the supervisor measured against the other (13 um rms for a 1 rad phase change, every status OK;
+        issue 10, fuzz). The reference jumps here, so the law re-enters bumplessly from the present output
+        (:meth:`reenter`: the blend leads back to the new z(theta)), and the partial iteration is not learned.
+        """
+        self._pending_path = None
+        self._switch_path(path)
+        if self.it_samples or self.boundaries:      # it has been tracking: re-enter; before its first step: nothing to
+            self.reenter(self.u)
+            self._tainted = True
+
     def _switch_path(self, path: reference.ToolPath) -> None:
         """The learned signal is kept per tool path: switching back resumes where it was."""
         self._pending_path = None

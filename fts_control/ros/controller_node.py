@@ -121,6 +121,14 @@ class ControllerNode(LifecycleNode):
         self.no_phase = 0
         self.last_boundary = -1
         self._last_boundary_key: tuple[int, int] | None = None
+        # the supervisor's revolution count (its announcements) and a parsed path waiting for its from_revolution:
+        # a path announced for a revolution the supervisor has already reached is switched in at once
+        self.announced_revolution = -1
+        self.announced_path_from = -1    # from_revolution of the supervisor's newest path (-1: the configured one)
+        self._path_taken_from = -1       # from_revolution of the newest path parsed here
+        self._path_waiting: tuple[Any, int] | None = None
+        self.start_waits = 0             # lockstep: first samples that waited for the supervisor's latched state
+        self.paths_switched_at_once = 0
         self.loaded_iterations = 0
         self.persistence_note = ""
         self._persistence_warn = False
@@ -389,6 +397,8 @@ class ControllerNode(LifecycleNode):
         if not self.active:                          # inactive: ramp to the safe voltage, hold it
             self._publish(t_ns, core.yd, safe.ramp_to_safe())
             return
+        if self.samples == 0 and self._boundary_wait > 0.0:
+            self._await_supervisor()
         theta = self.spindle.theta_at(t_ns) if plausible else self.spindle.tracker.peek(t_ns, self.spindle.max_ns)
         index = False
         if theta is None:
@@ -496,6 +506,50 @@ class ControllerNode(LifecycleNode):
                 return
             spindle_input.wait_one(sub, self.context, min(left, 0.01))
 
+    def _supervisor_state_here(self) -> bool:
+        """The supervisor's latched announcement is taken, and the tool path it says is in effect with it."""
+        if self._announced_ns < 0:
+            return False
+        return self.announced_path_from < 0 or self._path_taken_from >= self.announced_path_from
+
+    def _await_supervisor(self) -> None:
+        """Lockstep, the first sample of this process: take the supervisor's latched announcement and tool path
+        before answering it (at most ``lockstep.wait``; no supervisor in the graph after
+        :data:`START_DISCOVERY_S`: no longer).
+
+        A controller restarted after a tool-path switch otherwise tracked its configured path until the latched
+        switch came (discovery, 0.3-1 s: 5-8 um rms in that iteration, issue 10); in lockstep the drive waits
+        for this answer, so nothing runs on the wrong path.  Free-running, the switch comes at once when it
+        arrives (:meth:`_switch_if_in_effect`)."""
+        sub = self.sub_boundary
+        if self.boundary_in.source is None or self._supervisor_state_here():
+            return
+        self.start_waits += 1
+        t0 = time.monotonic()
+        deadline = t0 + self._boundary_wait
+        while not self._supervisor_state_here():
+            got = self.boundary_in.drain() + self.path_in.drain()
+            self.paths.deliver()
+            if got:
+                continue
+            now = time.monotonic()
+            # no supervisor discovered yet: a lone controller (a node test, a rig without one) waits a little only
+            unseen = now - t0 > START_DISCOVERY_S and self._announced_ns < 0 and not self._supervisor_in_graph(sub)
+            if now >= deadline or unseen:
+                what = "no supervisor discovered" if unseen else "its announcement or tool path did not come"
+                self.get_logger().warning(f"lockstep start: {what} within {now - t0:.1f} s; going on")
+                return
+            time.sleep(min(deadline - now, 0.005))
+
+    def _supervisor_in_graph(self, sub) -> bool:
+        """The graph lists a publisher of ``sub``'s topic by the supervisor node (or one it cannot name yet)."""
+        try:
+            infos = self.get_publishers_info_by_topic(sub.topic_name)
+        except Exception:                   # (a graph query during shutdown)
+            return False
+        names = [message_info.node_fqn(i) for i in infos]
+        return any(n is None or n == self.boundary_in.source for n in names)
+
     def _should_learn(self) -> bool:
         """The next boundary should learn: a learning law, learning on (or paused by the safety layer for
         lost samples), no fault, and the supervisor has announced boundaries with learn = 1."""
@@ -591,6 +645,13 @@ class ControllerNode(LifecycleNode):
                                       "the supervisor restarted, following it")
         self._last_boundary_key = key
         self.last_boundary = n
+        rev = values.get("revolution", -1.0)
+        if math.isfinite(rev) and rev == int(rev) and 0 <= rev < 2**53:
+            self.announced_revolution = int(rev)
+            self._switch_if_in_effect()
+        pf = values.get("path_from", -1.0)
+        if math.isfinite(pf) and pf == int(pf) and -1 <= pf < 2**53:
+            self.announced_path_from = int(pf)
         self._announced_ns = key[1]
         self._announced_learn = values.get("learn", 1.0) > 0.5
         if values.get("learn", 1.0) > 0.5:
@@ -610,9 +671,37 @@ class ControllerNode(LifecycleNode):
             return
         if self.core is None:
             return
-        path, _ = result
+        path, given = result
         self.core.request_path(path)
-        self.get_logger().info(f"tool path {path.fingerprint[:60]} switches in at the next index")
+        self._path_waiting = (path, int(given.get("from_revolution", -1)))
+        self._path_taken_from = max(self._path_taken_from, self._path_waiting[1])
+        if not self._switch_if_in_effect():
+            self.get_logger().info(f"tool path {path.fingerprint[:60]} switches in at the next index")
+
+    def _switch_if_in_effect(self) -> bool:
+        """The waiting path is in effect at the supervisor already: switch now, not a revolution late (issue 10).
+
+        That is a controller (re)started after the switch, whose latched announcement came late: it has passed
+        no index yet and the supervisor is at from_revolution or past it; or any controller once the supervisor
+        is past from_revolution (the index it was for went by without the switch).  A running controller whose
+        announcement of revolution from_revolution comes just before its own index switches at that index.
+        """
+        waiting, core = self._path_waiting, self.core
+        if waiting is None or core is None:
+            return False
+        path, from_rev = waiting
+        if core.pending_path is not path:           # switched at an index meanwhile, or another path asked
+            self._path_waiting = None
+            return False
+        rev = self.announced_revolution
+        if from_rev < 0 or rev < from_rev or (rev == from_rev and core.boundaries > 0):
+            return False
+        self._path_waiting = None
+        core.switch_path_now(path)
+        self.paths_switched_at_once += 1
+        self.get_logger().warning(f"tool path {path.fingerprint[:60]} switched in at once: in effect since "
+                                  f"revolution {from_rev}, the supervisor is at {self.announced_revolution}")
+        return True
 
     # -- slow path ---------------------------------------------------------------------------
     def _apply_live(self, p: dict) -> None:
@@ -790,6 +879,12 @@ class ControllerNode(LifecycleNode):
         out.update(stamp_jumps_followed=g.jumps.followed, phase_jumps_followed=tr.followed,
                    phase_rejected_old=tr.rejected_old, phase_rejected_implausible=tr.rejected_jump)
         out["tool_paths_parsed"] = self.paths.parsed
+        out["announced_revolution"] = self.announced_revolution
+        out["announced_path_from"] = self.announced_path_from
+        if self.start_waits:
+            out["start_waits"] = self.start_waits
+        if self.paths_switched_at_once:
+            out["tool_paths_switched_at_once"] = self.paths_switched_at_once
         if self.path_error:
             out["tool_path_error"] = self.path_error
         if self.paths.pending:
@@ -804,6 +899,10 @@ class ControllerNode(LifecycleNode):
 
     def publish_diagnostics(self) -> None:
         self.pub_diag.publish(DiagnosticArray(status=[self.status()]))
+
+
+#: lockstep, first sample: how long to wait for the supervisor's endpoints to be discovered at all, s
+START_DISCOVERY_S = 2.0
 
 
 def autostart(node: ControllerNode) -> bool:

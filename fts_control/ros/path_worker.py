@@ -74,6 +74,10 @@ class PathWorker:
                 self.parsed += 1
             self._gc.trigger()
 
+    def deliver(self) -> None:
+        """Hand the finished results to ``done`` now, in the caller's thread (a wait that cannot spin)."""
+        self._deliver()
+
     def _deliver(self) -> None:
         with self._cv:
             results, self._results = self._results, []

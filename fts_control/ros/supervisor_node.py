@@ -125,7 +125,10 @@ class SupervisorNode(Node):
         self._theta_prev = math.nan
         self._k_prev = -1
         self.ts_ns = int(round(self.p["sample_time"] * 1e9))
-        self._boundary = JointState(name=["iteration", "revolution", "learn"], position=[0.0, 0.0, 1.0])
+        # path_from: from_revolution of the newest tool path announced on active_tool_path (-1: the configured
+        # one): a controller that (re)starts knows whether a latched path is still to come (issue 10)
+        self._boundary = JointState(name=["iteration", "revolution", "learn", "path_from"],
+                                    position=[0.0, 0.0, 1.0, -1.0])
         self._metrics = JointState(name=list(METRIC_FIELDS), position=[0.0] * len(METRIC_FIELDS))
         self.announce(0, 0, 0)        # arms the first boundary
         self.metrics_readers = self.p["metrics_readers"]
@@ -274,6 +277,7 @@ class SupervisorNode(Node):
             given, path = self._requested_path
             self._requested_path = None
             self._scheduled_path = (self.revolution + 1, path)
+            self._boundary.position[3] = float(self.revolution + 1)
             text = yaml.safe_dump({**given, "from_revolution": self.revolution + 1}, default_flow_style=False)
             self.pub_active_path.publish(String(data=text))
         last = self.p["iterations"] and n >= self.p["iterations"]

@@ -57,8 +57,10 @@ TOPICS: tuple[Topic, ...] = (
           ("eta_hat", "sigma", "u_ilc", "x1_hat", "x2_hat"), ("position",)),
     Topic("iteration_boundary", JOINT_STATE, "QOS_LATCHED", "supervisor", "once per revolution",
           "position=[n (iteration that just ended, 1-based), R (revolution that starts), "
-          "learn (1: arms the controller's learning at its next spindle index, 0: learning frozen)]",
-          ("iteration", "revolution", "learn"), ("position",)),
+          "learn (1: arms the controller's learning at its next spindle index, 0: learning frozen), "
+          "path_from (from_revolution of the newest `active_tool_path`, -1: none; a restarted controller waits "
+          "for that path before its first command in lockstep)]",
+          ("iteration", "revolution", "learn", "path_from"), ("position",)),
     Topic("metrics", JOINT_STATE, "QOS_METRICS", "supervisor", "once per iteration",
           "position=[iteration, samples, e_max nm, e_rms nm, e_max %, e_rms % (of the reference peak), "
           "true e_max nm, true e_rms nm]",

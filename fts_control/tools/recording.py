@@ -138,7 +138,9 @@ class BagRecorder:
 
     def boundary(self, iteration: int, revolution: int, t_ns: int, learn: bool = True) -> None:
         """Iteration ``iteration`` (1-based) ended; revolution ``revolution`` starts at t_ns (as the supervisor)."""
-        self._joint_state("iteration_boundary", t_ns, [float(iteration), float(revolution), 1.0 if learn else 0.0])
+        # path_from -1: the offline run keeps its configured tool path
+        self._joint_state("iteration_boundary", t_ns,
+                          [float(iteration), float(revolution), 1.0 if learn else 0.0, -1.0])
         self.iteration = iteration
         self.diagnostics(t_ns, f"iteration {iteration} ended", [("iteration", str(iteration)),
                                                                  ("revolution", str(revolution))])

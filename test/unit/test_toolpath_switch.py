@@ -62,3 +62,40 @@ def test_pending_switch_waits_for_the_index():
     ctrl.step(0.0, 6.28, 12.566)
     ctrl.step(0.0, 0.001, 12.566)                                  # the index
     assert ctrl.path is other
+
+
+def test_a_path_already_in_effect_switches_mid_revolution_bumplessly():
+    """A controller restarted after a switch takes the latched path at once (issue 10): the reference is the
+    new path from the next sample, the output does not jump, and that partial revolution is not learned."""
+    p = P.load("nominal", overrides={"law": "ilc_asmc"})
+    plant, ctrl = FtsPlant(p), Controller(p)
+    shifted = reference.build({**p, "reference.phase": 1.0})
+    run_revs(plant, ctrl, 3)
+    sp = plant.spindle
+    for _ in range(1200):                                          # a quarter revolution into the fourth
+        u = ctrl.step(plant.measure(), sp.theta, sp.omega)
+        plant.apply(u)
+    learned = ctrl.learned
+    ctrl.request_path(shifted)
+    ctrl.switch_path_now(shifted)
+    assert ctrl.path is shifted and ctrl.pending_path is None
+    u_before = ctrl.u
+    th = sp.theta
+    u = ctrl.step(plant.measure(), th, sp.omega)
+    assert ctrl.yd == shifted.eval(th)[0]                          # measured against the new path now
+    assert abs(u - u_before) <= p["safety.slew_rate"] * p["sample_time"] + 1e-12
+    assert ctrl.reentries == 1                                     # re-based from the output it had
+    plant.apply(u)
+    run_revs(plant, ctrl, 1)
+    assert ctrl.learned == learned                                 # the switched revolution taught nothing
+    after = run_revs(plant, ctrl, 4)
+    assert ctrl.learned > learned
+    assert after[-1] < 20e-9, after                                # and the new path is then learned
+
+
+def test_a_path_switched_before_the_first_step_needs_no_reentry():
+    p = P.load("nominal", overrides={"law": "ilc_asmc"})
+    ctrl = Controller(p)
+    shifted = reference.build({**p, "reference.phase": 1.0})
+    ctrl.switch_path_now(shifted)
+    assert ctrl.path is shifted and ctrl._reenter_u is None
