@@ -259,6 +259,47 @@ def fault_killed_controller(cell: Cell, down_samples: int = 20) -> list[FaultRes
     return [r.finish()]
 
 
+def fault_restart_after_path_switch(cell: Cell, phase: float = 1.0, limit_nm: float = 1000.0) -> list[FaultResult]:
+    """The supervisor switches the tool path, then the controller is SIGKILLed and restarted: the new process
+    tracks the switched path from its first sample (issue 10: it tracked its configured path for a revolution,
+    13 um rms for ``phase`` 1 rad, every status OK, while the supervisor measured the switched one)."""
+    from std_msgs.msg import String
+
+    from ..ros import qos
+    h = cell.h
+    r = FaultResult("killed controller after a tool-path switch (restarts on the supervisor's path)")
+    t0 = time.monotonic()
+    w = Window(cell)
+    pub = h.node.create_publisher(String, f"/{cell.namespace}/tool_path", qos.QOS_LATCHED)
+    try:
+        pub.publish(String(data=f"phase: {phase}"))
+        t_switch = time.monotonic()
+        before = rms_after(h, t_switch, skip=2, take=1)      # (the switch comes at the index after the next)
+        r.check("the supervisor switched the path and the cell tracks it", bool(before) and before[0] < limit_nm,
+                f"e_rms {before} nm in the switch's iteration")
+        code = cell.ctl.kill9()
+        r.check("controller killed (SIGKILL)", code == -signal.SIGKILL, f"exit {code}")
+        cell.restart_controller()
+        t_restart = time.monotonic()
+        after = rms_after(h, t_restart, skip=0, take=2)
+        d = h.diag(timeout=6.0, pred=lambda d: dval(d, "samples") > 0) or {}
+        r.check(f"the restart's iteration and the next track the switched path (< {limit_nm:g} nm rms)",
+                len(after) == 2 and max(after) < limit_nm, f"e_rms {after} nm")
+        r.check("the restarted controller took the supervisor's path", dval(d, "announced_path_from") >= 0,
+                f"announced_path_from {d.get('announced_path_from')}, switched at once "
+                f"{d.get('tool_paths_switched_at_once', 0)}, start waits {d.get('start_waits', 0)}")
+        pub.publish(String(data="phase: 0.0"))       # the configured path again, for the cases after this one
+        back = rms_after(h, time.monotonic(), skip=2, take=1)
+        r.kept.update(e_rms_before_kill_nm=before, e_rms_after_restart_nm=[round(x, 2) for x in after],
+                      e_rms_back_on_the_configured_path_nm=back)
+        r.details = f"e_rms after the switch {before} nm, after the restart {[round(x, 1) for x in after]} nm"
+    finally:
+        h.node.destroy_publisher(pub)
+    w.output_checks(r)
+    r.seconds = time.monotonic() - t0
+    return [r.finish()]
+
+
 def fault_stalled_supervisor(cell: Cell, stall_s: float = 2.0) -> list[FaultResult]:
     """SIGSTOP the supervisor for ``stall_s``, then SIGCONT.
 

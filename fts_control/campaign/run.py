@@ -47,6 +47,7 @@ from .cases_lifecycle import (
     fault_managed_start,
     fault_mismatched_learned_file,
     fault_reset_while_spindle_stopped,
+    fault_restart_after_path_switch,
     fault_stalled_supervisor,
     nominal_params,
     quarantined,
@@ -139,6 +140,7 @@ def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
             steps = [
                 ("parameter out of range", lambda: fault_parameter_out_of_range(cell)),
                 ("killed controller", lambda: fault_killed_controller(cell)),
+                ("restart after a path switch", lambda: fault_restart_after_path_switch(cell)),
                 ("spindle stop", lambda: fault_spindle_stop(cell)),
                 ("bad encoder input", lambda: fault_bad_encoder_input(cell)),
                 ("dropped samples", lambda: fault_dropped_samples(cell)),
@@ -153,7 +155,8 @@ def run_campaign(quick: bool = False, log: Callable[[str], None] | None = print,
                 ("reset while the spindle stands", lambda: fault_reset_while_spindle_stopped(cell)),
             ]
             if quick:
-                steps = [st for st in steps if st[0] in ("killed controller", "spindle stop", "bad encoder input")]
+                steps = [st for st in steps if st[0] in ("killed controller", "restart after a path switch",
+                                                         "spindle stop", "bad encoder input")]
             for name, fn in steps:
                 if not cell.ctl.alive():          # a crash is its fault's result; the next fault needs a controller
                     cell.restart_controller()

@@ -449,7 +449,10 @@ def test_a_large_table_is_parsed_off_the_control_loop_and_a_huge_one_refused(env
         d.stream_until(lambda lvl, msg, v: v.get("tool_paths_parsed") == "2" and "tool_path_parsing" not in v
                        and "tool_path_error" not in v, max_samples=4900 - d.k)
         d.samples(5100 - d.k + 100)                                         # crosses the index: the switch
-        lvl, msg, v = d.status(lambda lvl, msg, v: int(v.get("samples", 0)) >= d.k)
+        # the stream goes on while the status is awaited: a starved test process that stopped it for 3 s let the
+        # controller's liveness watchdog latch "stale" (a hog run at load 12), which is not what this test is about
+        k_sent = d.k
+        lvl, msg, v = d.stream_until(lambda lvl, msg, v: int(v.get("samples", 0)) >= k_sent)
         assert v["state"] == "OK", v["fault_reason"]
         after = [m for m in d.cmds if stamps.stamp_ns(m.header.stamp) == 5050 * TS_NS]
         th = (W * 5050 * 1e-4) % (2 * math.pi)
@@ -482,7 +485,7 @@ def test_an_implausible_learned_signal_is_refused_and_moved_aside(env, tmp_path)
     try:
         d.ready()
         d.samples(200)
-        lvl, msg, v = d.status(lambda lvl, msg, v: "persistence" in v)
+        lvl, msg, v = d.stream_until(lambda lvl, msg, v: "persistence" in v)     # (the stream on: no liveness fault)
         assert "implausible for the plant" in v["persistence"] and v["learned_iterations"] == "0", v
         assert lvl == DiagnosticStatus.WARN and msg.startswith("persistence:")
     finally:
@@ -505,7 +508,8 @@ def test_persistence_faults_are_reported_with_the_true_reason(env, tmp_path, cas
     try:
         d.ready()                                        # configure did not hang
         d.samples(5100)                                  # an index: a save is tried
-        lvl, msg, v = d.status(lambda lvl, msg, v: want in v.get("persistence", ""))
+        # the stream goes on meanwhile: stopped, a starved host let the liveness watchdog latch "stale" first
+        lvl, msg, v = d.stream_until(lambda lvl, msg, v: want in v.get("persistence", ""))
         assert lvl == DiagnosticStatus.WARN and msg.startswith("persistence:") and want in msg, (msg, v)
         assert "bad inputs rejected" not in msg
     finally:
