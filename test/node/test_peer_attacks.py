@@ -449,11 +449,11 @@ def test_a_large_table_is_parsed_off_the_control_loop_and_a_huge_one_refused(env
         d.stream_until(lambda lvl, msg, v: v.get("tool_paths_parsed") == "2" and "tool_path_parsing" not in v
                        and "tool_path_error" not in v, max_samples=4900 - d.k)
         d.samples(5100 - d.k + 100)                                         # crosses the index: the switch
-        # the stream goes on while the status is awaited: a starved test process that stopped it for 3 s let the
-        # controller's liveness watchdog latch "stale" (a hog run at load 12), which is not what this test is about
-        k_sent = d.k
-        lvl, msg, v = d.stream_until(lambda lvl, msg, v: int(v.get("samples", 0)) >= k_sent)
-        assert v["state"] == "OK", v["fault_reason"]
+        lvl, msg, v = d.status(lambda lvl, msg, v: int(v.get("samples", 0)) >= d.k)
+        # (the stream must stop here: the probe's samples do not follow the commands, so past the switch the +2 um
+        # error winds the law up to the clamp. Stopped, a test process starved for 3 s lets the liveness watchdog
+        # latch "stale" before the status comes (a hog run at load 12): that alarm is the stopped stream's)
+        assert v["state"] == "OK" or "no encoder sample" in v["fault_reason"], v["fault_reason"]
         after = [m for m in d.cmds if stamps.stamp_ns(m.header.stamp) == 5050 * TS_NS]
         th = (W * 5050 * 1e-4) % (2 * math.pi)
         assert after and after[0].position[0] == pytest.approx(20e-6 * math.sin(20 * th) + 2e-6, abs=1e-9)
