@@ -256,6 +256,26 @@ class Controller:
         self._cancel_pending()
         if self.ilc is not None:
             self.ilc.load(u, iterations)
+        self._load_eta_hat(eta_hat)
+
+    def bank_learned(self, tool_path: str, u: Sequence[float], eta_hat: float, iterations: int) -> None:
+        """Resume a state learned on another tool path (fingerprint ``tool_path``): kept until that path is
+        switched in (:meth:`switch_path_now` / :meth:`request_path`), which takes it up as a switch back does.
+
+        A controller restarted after the supervisor switched the path starts on its configured path; its
+        file holds the switched path's signal (issue 10's restarts: ~130 nm instead of the learned floor when
+        that signal was lost).  eta_hat belongs to the law, not to a path: it is resumed now.
+        """
+        if tool_path == self.path.fingerprint:
+            self.load_learned(u, eta_hat, iterations)
+            return
+        if self.ilc is not None:
+            if len(u) != self.ilc.n:
+                raise ValueError(f"learned signal of {len(u)} bins, the configuration has {self.ilc.n}")
+            self._bank[tool_path] = (list(u), int(iterations))
+        self._load_eta_hat(eta_hat)
+
+    def _load_eta_hat(self, eta_hat: float) -> None:
         law = self.law
         if isinstance(law, laws.Asmc) and math.isfinite(eta_hat):
             law.eta_hat = min(max(eta_hat, 0.0), law.eta_max)

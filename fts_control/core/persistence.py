@@ -290,10 +290,14 @@ def u_limit(p: Mapping[str, Any]) -> float:
     return float(p["model.b"]) * max(abs(float(p["u_min"])), abs(float(p["u_max"])))
 
 
-def load(path: str | os.PathLike, fp: Mapping[str, Any], u_max_abs: float = math.inf) -> LearnedState | None:
+def load(path: str | os.PathLike, fp: Mapping[str, Any], u_max_abs: float = math.inf,
+         other_tool_path: bool = False) -> LearnedState | None:
     """The saved state, None if there is no file; PersistenceError if it must not be used.
 
-    ``u_max_abs``: the largest plausible |u_ILC| (:func:`u_limit`), m/s^2.  A path that is not a
+    ``u_max_abs``: the largest plausible |u_ILC| (:func:`u_limit`), m/s^2.  ``other_tool_path``: a
+    file that differs from ``fp`` only in ``tool_path`` is returned, not refused: the state's own
+    ``fingerprint["tool_path"]`` says which path it was learned on (a controller restarted after the
+    supervisor switched the path keeps it for that path, see :meth:`Controller.bank_learned`).  A path that is not a
     regular file raises :class:`SpecialFileError` without being opened.  Read-only: a refused
     file stays exactly as it is (see :func:`quarantine`).  Leftover temporary files of an
     interrupted save are not looked at.
@@ -310,7 +314,10 @@ def load(path: str | os.PathLike, fp: Mapping[str, Any], u_max_abs: float = math
     except OSError as exc:
         raise PersistenceError(f"{path}: cannot read: {exc.strerror or type(exc).__name__}") from None
     state = decode(data, str(path))
-    diff = describe_mismatch(state.fingerprint, fp)
+    running = dict(fp)
+    if other_tool_path and "tool_path" in state.fingerprint:
+        running["tool_path"] = state.fingerprint["tool_path"]
+    diff = describe_mismatch(state.fingerprint, running)
     if diff:
         raise PersistenceError(f"{path}: learned under another configuration: " + "; ".join(diff))
     _check_plausible(state, fp, u_max_abs, str(path))
@@ -428,6 +435,7 @@ class _Job:
     u: list[float]
     eta_hat: float
     iterations: int
+    tool_path: str | None = None     # the path the signal was learned on (None: the saver's fingerprint's)
 
 
 @dataclass
@@ -474,8 +482,11 @@ class BackgroundSaver:
             return None
         return cls(cfg.path, fp, cfg.save_period)
 
-    def submit(self, u: Sequence[float], eta_hat: float, iterations: int) -> None:
-        job = _Job(list(u), float(eta_hat), int(iterations))
+    def submit(self, u: Sequence[float], eta_hat: float, iterations: int, tool_path: str | None = None) -> None:
+        """Queue a state for saving.  ``tool_path``: the fingerprint of the path ``u`` was learned on, when the
+        controller has switched away from the one the saver was made with (else its file would carry the
+        switched path's signal under the configured path's label: refused, or worse, taken for it, at restart)."""
+        job = _Job(list(u), float(eta_hat), int(iterations), None if tool_path is None else str(tool_path))
         with self._cv:
             if self._closed:
                 return
@@ -527,7 +538,8 @@ class BackgroundSaver:
             t0 = time.monotonic()
             self._last_start = t0
             try:
-                save(self.path, job.u, job.eta_hat, job.iterations, self.fp)
+                fp = self.fp if job.tool_path is None else {**self.fp, "tool_path": job.tool_path}
+                save(self.path, job.u, job.eta_hat, job.iterations, fp)
             except BaseException as exc:  # recorded, never raised: the control loop must go on
                 with cv:
                     self.last_error = exc

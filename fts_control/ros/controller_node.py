@@ -256,7 +256,7 @@ class ControllerNode(LifecycleNode):
         fp = persistence.fingerprint(p, self.core.path.fingerprint)
         persistence.remove_stale_temp_files(path)
         try:
-            state = persistence.load(path, fp, persistence.u_limit(p))
+            state = persistence.load(path, fp, persistence.u_limit(p), other_tool_path=True)
         except persistence.SpecialFileError as exc:
             self.persistence_note = f"learned-signal file refused ({exc}); not persisted"
             self._persistence_warn = True
@@ -273,9 +273,15 @@ class ControllerNode(LifecycleNode):
             self.get_logger().error(self.persistence_note)
             state = None
         if state is not None:
-            state.apply(self.core)
+            learned_on = str(state.fingerprint.get("tool_path", fp["tool_path"]))
             self.loaded_iterations = state.iterations
-            self.persistence_note = f"resumed {state.iterations} learned iterations from {path}"
+            if learned_on == fp["tool_path"]:
+                state.apply(self.core)
+                self.persistence_note = f"resumed {state.iterations} learned iterations from {path}"
+            else:                                    # saved after a path switch: kept for that path's switch-in
+                self.core.bank_learned(learned_on, state.u, state.eta_hat, state.iterations)
+                self.persistence_note = (f"resumed {state.iterations} learned iterations from {path}, learned on "
+                                         f"tool path {learned_on[:60]}: taken up when that path is switched in")
         why = persistence.check_writable(path)
         if why:
             self.persistence_note = "; ".join(x for x in (self.persistence_note, why) if x)
@@ -428,7 +434,7 @@ class ControllerNode(LifecycleNode):
             self._learned_seen = core.learned
             if self.saver is not None:
                 u_ilc, eta_hat = core.learned_signal()
-                self.saver.submit(u_ilc, eta_hat, core.learned + self.loaded_iterations)
+                self.saver.submit(u_ilc, eta_hat, core.learned + self.loaded_iterations, core.path.fingerprint)
         if self.samples % self.state_div == 0:
             self._publish_state(t_ns)
 

@@ -519,6 +519,38 @@ def test_persistence_faults_are_reported_with_the_true_reason(env, tmp_path, cas
         assert path.exists() and not path.is_file() and not list(tmp_path.glob("*.rejected-*"))
 
 
+def test_a_file_saved_after_a_path_switch_is_kept_for_that_path(env, tmp_path):
+    """A controller restarted after the supervisor switched the path starts on its configured path; its file
+    holds the switched path's signal (labelled with it by the saver): banked, taken up at the switch, not lost."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from fts_control.ros import controller_node
+
+    p, fp = _fingerprint()
+    shifted = reference.build({**p, "reference.phase": 1.0})
+    path = tmp_path / "learned.bin"
+    n = p["samples_per_iteration"]
+    u = [1e-3 * math.sin(2 * math.pi * k / n) for k in range(n)]
+    persistence.save(path, u, 2.0, 12, {**fp, "tool_path": shifted.fingerprint})
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    node = controller_node.ControllerNode(context=ctx, cli_args=CTL[1:],
+                                          parameter_overrides=[Parameter("persistence.path", value=str(path))])
+    try:
+        assert node.trigger_configure() == controller_node.TransitionCallbackReturn.SUCCESS
+        assert "learned on tool path" in node.persistence_note and not node._persistence_warn, node.persistence_note
+        assert not list(tmp_path.glob("learned.bin.rejected-*"))          # not refused, not moved aside
+        core = node.core
+        assert not any(core.ilc.u) and core.eta_hat == 2.0               # eta_hat is the law's: resumed now
+        core.switch_path_now(shifted)
+        assert list(core.ilc.u) == u and core.ilc.iterations == 12
+    finally:
+        node._close_saver()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
 def test_the_tool_path_callback_does_not_parse(env, monkeypatch):
     """The callback hands the text to the worker and returns; the switch is requested once parsing is done."""
     import rclpy

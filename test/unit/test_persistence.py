@@ -211,6 +211,36 @@ def test_mismatch_message_names_law_as_saved():
     assert msg == "learned under law asmc, running ilc_asmc"
 
 
+def test_a_file_of_another_tool_path_is_returned_only_when_asked_and_says_which(saved):
+    other = {**FP, "tool_path": "sine:2e-05:20:0.0:1.0"}
+    with pytest.raises(S.PersistenceError, match="tool path differs"):
+        S.load(saved, other)
+    st = S.load(saved, other, other_tool_path=True)                # the file's path, for the caller to bank
+    assert st.fingerprint["tool_path"] == FP["tool_path"] and (st.u, st.eta_hat, st.iterations) == state(3)
+    for change in ({"law": "asmc"}, {"model.b": 30.0}):              # anything else is still refused
+        with pytest.raises(S.PersistenceError):
+            S.load(saved, {**other, **change}, other_tool_path=True)
+
+
+def test_the_saver_labels_a_switched_paths_signal_with_that_path(tmp_path):
+    """After a tool-path switch the saved signal is the switched path's: its file must say so (it said the
+    configured path's, so a restart took it for that path's signal)."""
+    path = tmp_path / "bg.bin"
+    switched = "sine:2e-05:20:0.0:1.0"
+    bs = S.BackgroundSaver(path, FP, 0.0)
+    try:
+        bs.submit(*state(4), tool_path=switched)
+        assert bs.flush(5.0)
+        with pytest.raises(S.PersistenceError, match="tool path differs"):
+            S.load(path, FP)
+        assert S.load(path, {**FP, "tool_path": switched}).iterations == 4
+        bs.submit(*state(5))                                        # no path given: the saver's own
+        assert bs.flush(5.0)
+        assert S.load(path, FP).iterations == 5
+    finally:
+        assert bs.close()
+
+
 # -- quarantine ------------------------------------------------------------------------------------
 def test_quarantine_keeps_the_bytes_and_never_overwrites(saved):
     before = saved.read_bytes()

@@ -1,5 +1,7 @@
 """Tool paths switched at an iteration boundary; the learned signal is kept per tool path (offline core)."""
 
+import pytest
+
 from fts_control.core import params as P
 from fts_control.core import reference
 from fts_control.core.controller import Controller
@@ -99,3 +101,25 @@ def test_a_path_switched_before_the_first_step_needs_no_reentry():
     shifted = reference.build({**p, "reference.phase": 1.0})
     ctrl.switch_path_now(shifted)
     assert ctrl.path is shifted and ctrl._reenter_u is None
+
+
+def test_a_signal_learned_on_another_path_is_banked_and_taken_up_at_its_switch():
+    """A restarted controller's file may hold the switched path's signal (saved after the switch): it waits in
+    the bank for that path, and the switch takes it up; eta_hat is resumed at once (it is the law's)."""
+    p = P.load("nominal", overrides={"law": "ilc_asmc"})
+    shifted = reference.build({**p, "reference.phase": 1.0})
+    a = Controller(p)
+    a.switch_path_now(shifted)
+    plant = FtsPlant(p)
+    run_revs(plant, a, 4)
+    u, eta_hat = a.learned_signal()
+    b = Controller(p)                                              # restarted: on its configured path
+    b.bank_learned(shifted.fingerprint, list(u), eta_hat, a.ilc.iterations)
+    assert not any(b.ilc.u) and b.eta_hat == eta_hat
+    b.switch_path_now(shifted)
+    assert list(b.ilc.u) == list(u) and b.ilc.iterations == a.ilc.iterations
+    with pytest.raises(ValueError, match="bins"):
+        b.bank_learned("sine:other", [0.0] * 10, 0.0, 1)
+    c = Controller(p)                                              # a file of the configured path: loaded now
+    c.bank_learned(c.path.fingerprint, list(u), eta_hat, 3)
+    assert list(c.ilc.u) == list(u)
