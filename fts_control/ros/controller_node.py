@@ -275,13 +275,12 @@ class ControllerNode(LifecycleNode):
         if state is not None:
             learned_on = str(state.fingerprint.get("tool_path", fp["tool_path"]))
             self.loaded_iterations = state.iterations
-            if learned_on == fp["tool_path"]:
-                state.apply(self.core)
-                self.persistence_note = f"resumed {state.iterations} learned iterations from {path}"
-            else:                                    # saved after a path switch: kept for that path's switch-in
-                self.core.bank_learned(learned_on, state.u, state.eta_hat, state.iterations)
-                self.persistence_note = (f"resumed {state.iterations} learned iterations from {path}, learned on "
-                                         f"tool path {learned_on[:60]}: taken up when that path is switched in")
+            # the active path's signal is loaded now; one saved after a path switch waits for that path's switch-in
+            self.core.bank_learned(learned_on, state.u, state.eta_hat, state.iterations)
+            self.persistence_note = f"resumed {state.iterations} learned iterations from {path}"
+            if learned_on != fp["tool_path"]:
+                self.persistence_note += (f", learned on tool path {learned_on[:60]}: taken up when that path is "
+                                          "switched in")
         why = persistence.check_writable(path)
         if why:
             self.persistence_note = "; ".join(x for x in (self.persistence_note, why) if x)
