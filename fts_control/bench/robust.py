@@ -266,9 +266,12 @@ def main(argv: list[str] | None = None) -> int:
         r = by.get((ASYNC[0], "ilc_asmc"))
         if r is not None:
             out["async_ilc_asmc_e_rms_nm_it10"] = round(r["rms"][ITERATIONS - 1], 3)
-            out["async_asmc_e_rms_nm_it10"] = round(by[(ASYNC[0], "asmc")]["rms"][ITERATIONS - 1], 3)
-            print(f"non-synchronous disturbance (apart: ILC cannot learn it): ASMC "
-                  f"{out['async_asmc_e_rms_nm_it10']:.2f}, ILC-ASMC {out['async_ilc_asmc_e_rms_nm_it10']:.2f} nm")
+            ra = by.get((ASYNC[0], "asmc"))           # absent with --laws ilc_asmc
+            if ra is not None:
+                out["async_asmc_e_rms_nm_it10"] = round(ra["rms"][ITERATIONS - 1], 3)
+            asmc = f"ASMC {out['async_asmc_e_rms_nm_it10']:.2f}, " if ra is not None else ""
+            print(f"non-synchronous disturbance (apart: ILC cannot learn it): {asmc}"
+                  f"ILC-ASMC {out['async_ilc_asmc_e_rms_nm_it10']:.2f} nm")
     out["ranking_broken"] = rank_broken
     print(f"ranking ILC-ASMC < ASMC < SMC < PID broken at: {', '.join(rank_broken) or 'none'} "
           "(points where every law is stable)")

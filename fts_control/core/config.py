@@ -113,6 +113,7 @@ class IlcGains(View):
     transition_samples: int = _p("ilc.transition_samples")
     alpha_steady: float = _p("ilc.alpha_steady")
     fast_updates: int = _p("ilc.fast_updates")
+    phase_adapt: bool = _p("ilc.phase_adapt")
 
 
 @dataclass(frozen=True)

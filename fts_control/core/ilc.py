@@ -26,6 +26,18 @@ Two settings:
   circularly in the frequency domain: exactly zero phase, periodic) and a phase lead
   (the learning signal advanced by ``lead`` samples, the non-causal shift that makes
   up for the delay), which keep |Q (1 - L P)| < 1 at every frequency.
+
+``ilc.law`` model learns through the inverse of the modelled closed loop T (issue 13, :meth:`set_closed_loop`).
+Where the rig's response to the learned signal is not the model's, that inverse is off by the model's error;
+in phase it costs most: in band the error falls per iteration by |1 - alpha e^{j phi}|, 0.5 for phi = 0 and
+alpha 0.5, 0.78 at phi = -50 deg, growth past |phi| = 76 deg (63 deg at alpha 0.9, the fast updates).
+A stronger hysteresis (the Bouc-Wen loop x2) lags the model by 25-50 deg at 200-800 Hz (measured from the
+updates below; 0-15 deg with the nominal loop).  Off by default (README, Robustness: the figures).
+``ilc.phase_adapt`` measures that phase from the learning's own steps: each update dU was predicted to change
+the error by T dU, the next trace shows the change it made, and per octave band the phase of
+sum conj(T dU) dE, over the updates whose change stands out of the noise, turns T in the next updates.  The
+magnitude is not corrected: noise biases it (upward, ~1/alpha at the floor), while its bias on the phase is
+toward zero, so a wrong estimate only leaves the learning as the model alone would.
 """
 from __future__ import annotations
 
@@ -44,6 +56,14 @@ TRANSITION_RHO = 1e-3
 #: a run of unrecorded bins longer than this (the start-up transient, controller.START_SKIP) is not bridged by the
 #: interpolation at full weight (see gap_weights)
 GAP_BINS = 10
+#: ilc.phase_adapt: the bands (Hz, octaves over the Q band) in which the phase of T is measured and corrected
+ADAPT_EDGES = (1.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
+#: an update's change of the error is evidence in a band only where the model, scaled and turned, explains it:
+#: the predicted change's energy at least this many times the energy it leaves unexplained
+ADAPT_SNR = 1.5
+#: the largest phase correction, rad (a wrong estimate at the bound still converges where the rig is exact: 75 deg
+#: is inside the 76 deg alpha 0.5 tolerates; past it the rig, not the estimate, is the problem)
+ADAPT_MAX_PHASE = math.radians(75.0)
 
 
 def gap_weights(seen: np.ndarray) -> np.ndarray:
@@ -87,6 +107,32 @@ class LearnedSignal(list):
     """
 
     transition: np.ndarray | None = None
+    #: ilc.phase_adapt: (T dU, E) of this update (the predicted change of the error and the error it came from)
+    evidence: tuple[np.ndarray, np.ndarray] | None = None
+    #: ilc.phase_adapt: the per-band sums sum conj(T dU) dE including this update's evidence
+    adapt: np.ndarray | None = None
+
+
+def band_phase(acc: np.ndarray) -> np.ndarray:
+    """The measured phase of the rig's T over the model's, per band (rad): angle(sum conj(T dU) dE), bounded.
+
+    A band without evidence (sum 0) is 0.  Noise biases the sum toward the real axis, not away from it: dU
+    was computed from the error, which holds iteration k's noise n_k, and dE = e_k+1 - e_k holds -n_k, so
+    their correlation adds alpha Q^2 |n_k|^2 > 0 (a real, positive term): the estimate errs toward no
+    correction, never toward a larger one.
+    """
+    ph = np.where(np.abs(acc) > 0.0, np.angle(acc), 0.0)
+    return np.clip(ph, -ADAPT_MAX_PHASE, ADAPT_MAX_PHASE)
+
+
+def phase_correction(freqs: np.ndarray, acc: np.ndarray) -> np.ndarray:
+    """e^{j phi(f)} at ``freqs``: :func:`band_phase` interpolated linearly in log f between the bands' centres
+    (constant beyond them; DC gets the first band's).  A smooth phase: a step at a band edge would be a long
+    ringing filter."""
+    lo, hi = np.array(ADAPT_EDGES[:-1]), np.array(ADAPT_EDGES[1:])
+    centres = np.log(np.sqrt(lo * hi))
+    phi = np.interp(np.log(np.maximum(freqs, lo[0])), centres, band_phase(acc))
+    return np.exp(1j * phi)
 
 
 def q_filter_response(n: int, dt: float, cutoff_hz: float, order: int) -> np.ndarray | None:
@@ -129,6 +175,10 @@ class IlcMemory:
         self.transitioning = False                          # a transition input is due or playing (hot path flag)
         self._gen_taken = -1
         self.iterations = 0                       # learning updates applied
+        f = np.fft.rfftfreq(self.n, self.dt)
+        self._bands = [(f >= lo) & (f < hi) for lo, hi in zip(ADAPT_EDGES[:-1], ADAPT_EDGES[1:])]
+        self._evidence: tuple[np.ndarray, np.ndarray] | None = None   # the last committed update's (T dU, E)
+        self._adapt = np.zeros(len(self._bands), dtype=complex)         # sum conj(T dU) dE per band
         self.set_gains(gains)
         self.clear_trace()
 
@@ -141,6 +191,9 @@ class IlcMemory:
         self.law, self.alpha = g.law, float(g.alpha)
         self.transition_samples = int(g.transition_samples)
         self.alpha_steady, self.fast_updates = float(g.alpha_steady), int(g.fast_updates)
+        self.phase_adapt = bool(g.phase_adapt)
+        if not self.phase_adapt:
+            self._forget_phase()
         if not hasattr(self, "_closed_loop"):
             self._closed_loop: np.ndarray | None = None
         if self._transient is not None:
@@ -306,13 +359,16 @@ class IlcMemory:
         and the jitter of e_rms from one iteration to the next."""
         return self.alpha if self.iterations < self.fast_updates else self.alpha_steady
 
-    def learning_increment(self, e: np.ndarray) -> np.ndarray:
+    def learning_increment(self, e: np.ndarray, correction: np.ndarray | None = None) -> np.ndarray:
         """-e^{lambda0 t} (K_P e + K_D e'), advanced by ``lead`` samples (eq. 26 in e = y - y_d).
 
-        With ``ilc.law`` model and a closed loop set (:meth:`set_closed_loop`): -alpha Q T^{-1} e instead.
+        With ``ilc.law`` model and a closed loop set (:meth:`set_closed_loop`): -alpha Q T^{-1} e instead,
+        with T turned by ``correction`` (e^{j phi(f)}, :meth:`measured_phase`) when given.
         """
         lf = self._lfilter
         if lf is not None:
+            if correction is not None:
+                lf = lf * np.conj(correction)          # the inverse of T e^{j phi}
             inc = np.fft.irfft(np.fft.rfft(e) * lf, n=e.shape[0])
             return inc * (self.learning_gain() / self.alpha) if self.alpha > 0.0 else inc
         de = (np.roll(e, -1) - np.roll(e, 1)) / (2.0 * self.dt)   # central difference: zero phase
@@ -366,18 +422,66 @@ class IlcMemory:
             e = np.interp(np.arange(self.n), idx, e[idx], period=self.n)
             if self._lfilter is not None:
                 e = e * gap_weights(seen)
-        new = apply_q(np.asarray(u) + self.learning_increment(e), self._q)
+        adapting = self.phase_adapt and self._lfilter is not None and self._closed_loop is not None
+        big_e = np.fft.rfft(e) if adapting else None
+        acc = self._accumulate(big_e) if adapting else None
+        corr = phase_correction(self.frequencies(), acc) if adapting else None
+        new = apply_q(np.asarray(u) + self.learning_increment(e, corr), self._q)
         if not np.all(np.isfinite(new)):
             return None
         out = LearnedSignal(new.tolist())
         if self._lfilter is not None:
             out.transition = new - np.asarray(u) if self._transition_gain is not None else None
+        if adapting:
+            out.evidence = (self._closed_loop * np.fft.rfft(new - np.asarray(u)), big_e)
+            out.adapt = acc
         return out
+
+    # -- ilc.phase_adapt: the rig's phase, measured from the learning's own steps (issue 13) ---------------
+    def _accumulate(self, big_e: np.ndarray) -> np.ndarray:
+        """The per-band sums with this trace's evidence added (pure): the change of the error since the last
+        committed update, dE = E - E_prev, against the change the model predicted for it, P = T dU.
+
+        In a band where P's energy is at least ``ADAPT_SNR`` x the energy of dE - c P (c the band's complex
+        least-squares ratio of this one update), the update adds sum conj(P) dE; elsewhere (noise, a
+        non-repetitive disturbance, a change too small to see) it adds nothing.
+        """
+        acc = self._adapt.copy()
+        ev = self._evidence
+        if ev is None:
+            return acc
+        pred, prev = ev
+        d = big_e - prev
+        for b, m in enumerate(self._bands):
+            pm, dm = pred[m], d[m]
+            pp = float(np.sum(np.abs(pm) ** 2))
+            if pp <= 0.0:
+                continue
+            cross = np.sum(np.conj(pm) * dm)
+            res = float(np.sum(np.abs(dm - (cross / pp) * pm) ** 2))
+            if pp >= ADAPT_SNR * res and np.isfinite(cross):
+                acc[b] += cross
+        return acc
+
+    def measured_phase(self) -> list[tuple[float, float]]:
+        """(band centre Hz, phase of the rig's T over the model's, deg) per band, as the learning uses it."""
+        lo, hi = np.array(ADAPT_EDGES[:-1]), np.array(ADAPT_EDGES[1:])
+        return [(float(c), float(math.degrees(p))) for c, p in zip(np.sqrt(lo * hi), band_phase(self._adapt))]
+
+    def _forget_phase(self) -> None:
+        self._evidence = None
+        self._adapt = np.zeros(len(self._bands), dtype=complex)
 
     def commit(self, new: list[float] | None) -> bool:
         """Play ``new`` (a :meth:`compute` result) from the next sample on; False for None."""
         if new is None:
+            self._evidence = None             # the next trace does not follow a known change
             return False
+        ev, acc = getattr(new, "evidence", None), getattr(new, "adapt", None)
+        if acc is not None:
+            new.evidence = new.adapt = None   # not kept with the signal (persistence, the bank of paths)
+            self._adapt = acc
+        self._evidence = ev
         self._switch = (self.u, self._gen)    # the signal replaced, and the trace that follows the switch
         self._pending_transition = getattr(new, "transition", None)   # played from the next sample on
         if self._pending_transition is not None:
@@ -395,6 +499,7 @@ class IlcMemory:
     def reset(self) -> None:
         self._switch = None
         self._drop_transition()
+        self._forget_phase()                  # start over: what was measured on the way goes too
         self.u = [0.0] * self.n
         self.iterations = 0
         self.clear_trace()
@@ -405,5 +510,6 @@ class IlcMemory:
             raise ValueError(f"learned signal must be {self.n} finite values")
         self._switch = None
         self._drop_transition()
+        self._evidence = None                 # the rig's phase stays; the next change starts from this signal
         self.u = u.tolist()
         self.iterations = int(iterations)

@@ -237,6 +237,11 @@ SPECS: tuple[Spec, ...] = (
     _s("ilc.alpha_steady", 0.5, "ilc.law model: the learning gain after ilc.fast_updates updates (near the floor "
        "each update also learns its iteration's encoder noise: a lower gain learns less of it)", 0.0, 1.5,
        node="controller", live=True),
+    _s("ilc.phase_adapt", False, "ilc.law model: measure the rig's phase against the model's T per octave band "
+       "from the learning's own updates (the change of the error each update caused) and learn through T turned "
+       "by it (ilc.py; a stronger hysteresis lags the model by 25-50 deg at 200-800 Hz; needed where the rig lags "
+       "by more than ~60 deg in band); false = the model's T as is (README: why not the default)",
+       node="controller", live=True),
     _s("notch.freq_hz", [0.0], "notches in the command path at these frequencies, Hz (below Nyquist: a mode above "
        "it is notched where it aliases; 0 = none); all 0: from ident.resonance_hz", 0.0, 1e5, node="controller"),
     _s("notch.zeta", [0.0], "damping of each notch's zeros (the mode's own zeta: the notch cancels its peak)",

@@ -774,6 +774,10 @@ class ControllerNode(LifecycleNode):
                   "max_following_error_um": f"{s['max_following_error'] * 1e6:.4g}", "reentries": s["reentries"],
                   "rebases_on_limit": s["rebases_on_limit"], "refused_ilc_updates": s["refused_ilc_updates"]}
         values.update({f"rejected.{k}": v for k, v in s["rejected_by"].items() if v})
+        ilc = c.ilc
+        if ilc is not None and ilc.law == "model" and ilc.phase_adapt:
+            # the rig's phase against the model's T per band (ilc.phase_adapt): what the learning corrects by
+            values["ilc_phase_deg"] = " ".join(f"{hz:.0f}Hz:{deg:+.0f}" for hz, deg in ilc.measured_phase())
         if self.bad_boundaries:
             values["refused.iteration_boundary"] = self.bad_boundaries
         values.update(self._input_values())

@@ -383,6 +383,13 @@ class SupervisorNode(Node):
                 t = self.timing_source(n)
                 if t:
                     self._late_timing(n, t)
+        closed = max(self.timing, default=0)
+        for n in range(closed + 1, self._printed + 1):
+            # an overloaded controller can end the run iterations behind the drive (its indexes never came to
+            # it): said, not left as a bare "-" (its late and missing commands are in the last measured row)
+            if self.print_table:
+                print(f"   ~ iteration {n} timing: not measured (the controller closed {closed} of "
+                      f"{self._printed} iterations)", flush=True)
 
     def _converged(self) -> bool:
         tol, w = self.p["convergence_rms_nm"], self.p["convergence_window"]

@@ -225,7 +225,7 @@ def test_controller_reports_a_boundary_it_could_not_learn(env):
     """No silent loss: the supervisor announced iteration 0 only; at the second index the controller waits
     (lockstep.wait) for the announcement of the first, then counts, logs and reports the unlearned boundary."""
     proc = start("fts_control.ros.controller_node", ["--ros-args", "--params-file", scenario(),
-                                                     "-p", "lockstep.wait:=0.2",
+                                                     "-p", "lockstep.wait:=0.2", "-p", "ilc.phase_adapt:=true",
                                                      "-p", "safety.supervisor_node:=/probe"], env)
     probe = Probe(env)
     try:
@@ -253,6 +253,9 @@ def test_controller_reports_a_boundary_it_could_not_learn(env):
         assert d["_level"] == b"\x01" or d["_level"] == 1, d         # WARN
         assert d["learned_iterations"] == "1" and d["late_announcements"] == "1", d
         assert "announcement" in d["last_skip"], d
+        # ilc.phase_adapt on: the measured phase per band, none yet (one update, no change measured after it)
+        assert d["ilc_phase_deg"].split() == ["7Hz:+0", "71Hz:+0", "141Hz:+0", "283Hz:+0", "566Hz:+0",
+                                              "1131Hz:+0"], d
     finally:
         probe.close()
         stop(proc)

@@ -72,8 +72,15 @@ def test_free_running_composed_cell_runs_the_realtime_loop_and_keeps_its_topics(
     # under it (a loaded machine delays the slow thread's status past the metrics): either way, counted per row
     late_lines = {int(m.group(1)): (m.group(2), m.group(3))
                   for m in re.finditer(r"~ iteration (\d+) timing: (\d+) late, (\d+) missing", out)}
+    # an overloaded controller may end the run behind the drive: the rows it never closed say so, after the
+    # last one it did (its late and missing commands are counted there)
+    unmeasured = {int(m.group(1)) for m in re.finditer(r"~ iteration (\d+) timing: not measured", out)}
+    assert not unmeasured or min(unmeasured) > 1 and unmeasured == set(range(min(unmeasured), ITER + 1)), out
     for r in rows:
         assert len(r) == 13, out
+        if int(r[0]) in unmeasured:
+            assert r[7] == "-", out
+            continue
         if r[7] == "-":
             assert int(r[0]) in late_lines, out
             r[7], r[8] = late_lines[int(r[0])]
@@ -82,7 +89,7 @@ def test_free_running_composed_cell_runs_the_realtime_loop_and_keeps_its_topics(
     assert 1 in timing, (sorted(timing), out)
     for r in rows:
         t = timing.get(int(r[0]))
-        if t is not None:
+        if t is not None and int(r[0]) not in unmeasured:
             assert int(r[7]) == int(t["timing.late"]) and int(t["timing.samples"]) > 0, (t, out)
     # the outside reader: both streams, in order, each command stamped with a sample's time
     assert len(enc) > 10 and len(cmd) > 10, (len(enc), len(cmd), out)

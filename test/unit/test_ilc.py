@@ -14,7 +14,7 @@ def memory(kp, kd, lambda0, q_cutoff_hz=0.0, lead=0, ki=0.0, q_order=2):
     """A memory with these gains (identity Q and no lead unless given: eq. 26 as written)."""
     return IlcMemory(N, DT, IlcGains(kp=kp, kd=kd, ki=ki, lambda0=lambda0, q_cutoff_hz=q_cutoff_hz,
                                      q_order=q_order, lead_samples=lead, law="pd", alpha=0.9,
-                                     transition_samples=0, alpha_steady=0.9, fast_updates=0))
+                                     transition_samples=0, alpha_steady=0.9, fast_updates=0, phase_adapt=False))
 
 
 def fill(mem, e):
@@ -101,11 +101,12 @@ def _run_revolution(a, b, c, x, w, d):
     return e, x
 
 
-def model_memory(alpha=0.8, q_cutoff_hz=1500.0, transition_samples=0, alpha_steady=None, fast_updates=0):
+def model_memory(alpha=0.8, q_cutoff_hz=1500.0, transition_samples=0, alpha_steady=None, fast_updates=0,
+                 phase_adapt=False):
     mem = IlcMemory(N, DT, IlcGains(kp=0.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=q_cutoff_hz, q_order=2,
                                     lead_samples=0, law="model", alpha=alpha, transition_samples=transition_samples,
                                     alpha_steady=alpha if alpha_steady is None else alpha_steady,
-                                    fast_updates=fast_updates))
+                                    fast_updates=fast_updates, phase_adapt=phase_adapt))
     from fts_control.core.learning_filter import frequency_response
     a, b, c = _loop()
     mem.set_closed_loop(frequency_response(a, b, c, mem.frequencies(), DT), (a, b, c))
@@ -160,7 +161,7 @@ def test_model_law_converges_through_the_switching_transient():
 def test_model_law_without_a_closed_loop_falls_back_to_pd():
     mem = IlcMemory(N, DT, IlcGains(kp=1.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=0.0, q_order=2,
                                     lead_samples=0, law="model", alpha=0.9, transition_samples=0,
-                                    alpha_steady=0.9, fast_updates=0))
+                                    alpha_steady=0.9, fast_updates=0, phase_adapt=False))
     e = np.linspace(-1.0, 1.0, N)
     fill(mem, e)
     assert mem.update()
@@ -269,3 +270,88 @@ def test_model_law_gain_schedule():
     assert np.allclose(mem.learning_increment(e), 0.5 * fast, rtol=0, atol=1e-12 * np.max(np.abs(fast)))
     mem.reset()
     assert mem.learning_gain() == 0.9
+
+
+# -- ilc.phase_adapt: the rig's phase measured from the learning's own updates (issue 13) ------------------
+TONES_HZ = (20.0, 70.0, 140.0, 280.0, 560.0)          # one in each band below 800 Hz
+
+
+def _learn_on_rig(mem, lag_deg, iterations, noise=0.0, seed=3):
+    """Iterations on a rig whose T is the model's turned by ``lag_deg`` (periodic steady state): e_rms per
+    iteration (the first: the disturbance alone)."""
+    from fts_control.core.learning_filter import frequency_response
+    a, b, c = _loop()
+    t_rig = frequency_response(a, b, c, mem.frequencies(), DT) * np.exp(1j * np.radians(lag_deg))
+    t = np.arange(N) * DT
+    d = sum(2e-8 * np.sin(2 * np.pi * f * t + f) for f in TONES_HZ)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(iterations):
+        e = d + np.fft.irfft(t_rig * np.fft.rfft(mem.u), n=N) + noise * rng.standard_normal(N)
+        out.append(float(np.sqrt(np.mean(e ** 2))))
+        fill(mem, e)
+        assert mem.update()
+    return out
+
+
+def test_phase_adapt_learns_on_a_rig_the_model_alone_cannot():
+    """A rig lagging the model by 70 deg: |1 - alpha e^{-j70deg}| = 1.05 > 1, the model's inverse alone makes the
+    error grow; measured from the first update's change, the phase is corrected and the error falls by ~(1 - alpha)
+    per iteration."""
+    plain = _learn_on_rig(model_memory(alpha=0.8), -70.0, 10)
+    assert plain[-1] > plain[0]                                   # diverges without the correction
+    mem = model_memory(alpha=0.8, phase_adapt=True)
+    adapted = _learn_on_rig(mem, -70.0, 10)
+    ideal = _learn_on_rig(model_memory(alpha=0.8), 0.0, 10)        # the model exact: down to the Q floor
+    assert adapted[-1] < 0.02 * adapted[0]
+    assert adapted[-1] < 1.05 * ideal[-1]
+    for centre, deg in mem.measured_phase()[:5]:
+        assert deg == pytest.approx(-70.0, abs=3.0), centre
+
+
+def test_phase_adapt_is_bounded_and_exact_on_an_exact_model():
+    """The correction never exceeds 75 deg; on a rig that is the model it is zero and changes nothing."""
+    mem = model_memory(alpha=0.8, phase_adapt=True)
+    _learn_on_rig(mem, -120.0, 4)
+    assert all(deg == pytest.approx(-75.0) for _, deg in mem.measured_phase()[:5])
+    exact, plain = model_memory(alpha=0.8, phase_adapt=True), model_memory(alpha=0.8)
+    assert np.allclose(_learn_on_rig(exact, 0.0, 6), _learn_on_rig(plain, 0.0, 6), rtol=0.01, atol=0.0)
+    # (800-1600 Hz, where this rig has no tone, sees only what the modelled transient's removal leaves: < 10 deg)
+    assert all(abs(deg) < 1.0 for _, deg in exact.measured_phase()[:5]) and abs(exact.measured_phase()[5][1]) < 10
+
+
+def test_phase_adapt_takes_no_evidence_from_noise():
+    """Non-repetitive noise only (no disturbance the learning can remove): the changes it causes are mostly not
+    explained by the model, and what a band takes as evidence turns it by less than 2 deg."""
+    mem = model_memory(alpha=0.5, phase_adapt=True)
+    from fts_control.core.learning_filter import frequency_response
+    a, b, c = _loop()
+    t_model = frequency_response(a, b, c, mem.frequencies(), DT)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        e = np.fft.irfft(t_model * np.fft.rfft(mem.u), n=N) + 1e-9 * rng.standard_normal(N)
+        fill(mem, e)
+        assert mem.update()
+    assert all(abs(deg) < 2.0 for _, deg in mem.measured_phase())
+
+
+def test_phase_adapt_state_follows_the_signal_it_was_measured_on():
+    """The evidence is the last committed update's: a refused update, a load or a reset drops it; a load keeps
+    the measured phase (the rig's), a reset forgets it; the signal itself carries none of it."""
+    mem = model_memory(alpha=0.8, phase_adapt=True)
+    _learn_on_rig(mem, -40.0, 3)
+    assert mem._evidence is not None
+    assert getattr(mem.u, "evidence", None) is None and getattr(mem.u, "adapt", None) is None
+    measured = mem.measured_phase()
+    assert measured[2][1] == pytest.approx(-40.0, abs=3.0)
+    assert not mem.commit(None) and mem._evidence is None
+    _learn_on_rig(mem, -40.0, 1)
+    mem.load(np.zeros(N), 0)
+    assert mem._evidence is None and mem.measured_phase() == measured
+    mem.reset()
+    assert all(deg == 0.0 for _, deg in mem.measured_phase())
+    mem.set_gains(mem.gains)
+    _learn_on_rig(mem, -40.0, 3)
+    from dataclasses import replace
+    mem.set_gains(replace(mem.gains, phase_adapt=False))         # switched off live: forgotten, not applied
+    assert all(deg == 0.0 for _, deg in mem.measured_phase()) and mem._evidence is None
