@@ -37,7 +37,7 @@ def start(module: str, args: list[str], env: dict) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def stop(*procs: subprocess.Popen, timeout: float = 10.0) -> list[int]:
+def stop(*procs: subprocess.Popen, timeout: float = 30.0) -> list[int]:
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)

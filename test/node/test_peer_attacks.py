@@ -27,6 +27,7 @@ from fts_control.ros import qos, stamps
 TS_NS = 100_000
 W = 2 * math.pi * 2.0            # 120 rpm
 PHASE_EVERY = 10                 # the probe's spindle phase: every 10 samples
+WAIT = 90.0                      # s: the overall timeout of a wait for an event (a loaded host is slow)
 CTL = ["--ros-args", "--params-file", scenario(), "-p", "safety.supervisor_node:=/probe"]   # the probe supervises
 
 
@@ -73,7 +74,7 @@ class Drive:
     def ready(self, subs=1):
         p = self.probe
         assert p.spin_until(lambda: self.pub_e.get_subscription_count() >= subs
-                            and self.pub_s.get_subscription_count() >= subs, 30), "node did not appear"
+                            and self.pub_s.get_subscription_count() >= subs, WAIT), "node did not appear"
 
     def samples(self, n, window=100, fake=None):
         """n more samples of the stream, each window answered before the next goes out (lockstep-like).
@@ -112,7 +113,7 @@ class Drive:
         got = {stamps.stamp_ns(m.header.stamp) for m in self.cmds}
         return all(k * TS_NS in got for k in range(max(0, upto - 200), upto) if k * TS_NS in self.sent)
 
-    def status(self, pred, timeout=30.0):
+    def status(self, pred, timeout=WAIT):
         """The first /diagnostics status of the node (from now on) for which pred(level, message, values)."""
         start_at = len(self.diag)
         ok = self.probe.spin_until(lambda: any(pred(*d) for d in self.diag[start_at:]), timeout)
@@ -209,7 +210,7 @@ def test_the_supervisor_keeps_measuring_after_stamps_off_the_stream(env):
         taken = [-1]                                                        # its acknowledgements (credit)
         d.probe.node.create_subscription(JointState, "progress", lambda m: taken.append(int(m.position[0])),
                                          qos.QOS_PROGRESS)
-        assert d.probe.spin_until(lambda: bounds and len(taken) > 1, 30)
+        assert d.probe.spin_until(lambda: bounds and len(taken) > 1, WAIT)
         for k in range(0, 11_000):
             if k % PHASE_EVERY == 0:
                 d.pub_s.publish(spindle_msg(k))
@@ -238,7 +239,7 @@ def test_samples_from_another_publisher_are_dropped(env):
     try:
         peer = d.probe.node.create_publisher(JointState, "encoder", qos.QOS_SAMPLES)   # another GID
         d.ready()
-        assert d.probe.spin_until(lambda: peer.get_subscription_count() >= 1, 30)
+        assert d.probe.spin_until(lambda: peer.get_subscription_count() >= 1, WAIT)
         d.samples(200)                                                     # the drive is learned
         fakes = 0
         for _ in range(5):
@@ -269,7 +270,7 @@ def test_node_mode_takes_the_named_drive_only(env):
     try:
         pub = other.node.create_publisher(JointState, "encoder", qos.QOS_SAMPLES)
         d.ready()
-        assert other.spin_until(lambda: pub.get_subscription_count() >= 1, 30)
+        assert other.spin_until(lambda: pub.get_subscription_count() >= 1, WAIT)
         for k in range(20):
             pub.publish(enc_msg(k, y=5e-5))                                 # first, before the drive: still dropped
         other.spin_until(lambda: False, 0.3)
@@ -294,7 +295,7 @@ def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
     try:
         own, d.pub_s = d.pub_s, machine.node.create_publisher(JointState, "spindle", qos.QOS_PHASE)
         d.ready()
-        assert d.probe.spin_until(lambda: own.get_subscription_count() >= 1, 30)
+        assert d.probe.spin_until(lambda: own.get_subscription_count() >= 1, WAIT)
         d.samples(400)
         # (the machine's own first messages may be dropped too, until the graph names its node: counted before)
         _, _, v0 = d.status(lambda lvl, msg, v: int(v.get("samples", 0)) >= 400)
@@ -331,7 +332,7 @@ def test_tool_path_switches_and_boundaries_come_from_the_supervisor_only(env):
         pub_b = intruder.node.create_publisher(JointState, "iteration_boundary", qos.QOS_LATCHED)
         d.ready()
         assert intruder.spin_until(lambda: pub_a.get_subscription_count() >= 1
-                                   and pub_b.get_subscription_count() >= 1, 30)
+                                   and pub_b.get_subscription_count() >= 1, WAIT)
         d.samples(200)
         pub_a.publish(String(data="{}\n"))
         pub_b.publish(JointState(name=["iteration", "revolution", "learn"], position=[7.0, 7.0, 0.0]))
@@ -439,7 +440,7 @@ def test_a_large_table_is_parsed_off_the_control_loop_and_a_huge_one_refused(env
     try:
         pub_a = d.probe.node.create_publisher(String, "active_tool_path", qos.QOS_LATCHED)
         d.ready()
-        assert d.probe.spin_until(lambda: pub_a.get_subscription_count() >= 1, 30)
+        assert d.probe.spin_until(lambda: pub_a.get_subscription_count() >= 1, WAIT)
         d.samples(100)
         pub_a.publish(String(data="kind: table\ntable_file: huge.csv\nfrom_revolution: 1\n"))
         lvl, msg, v = d.stream_until(lambda lvl, msg, v: "huge.csv" in v.get("tool_path_error", ""))
@@ -643,11 +644,11 @@ class Acker:
     def start(self):
         p = self.probe
         assert p.spin_until(lambda: self.pub_p.get_subscription_count() >= 1
-                            and self.peer_p.get_subscription_count() >= 1, 30)
-        assert p.spin_until(lambda: (self.ack(-1) or True) and max(self.enc) >= 0, 30)   # ready: the run starts
+                            and self.peer_p.get_subscription_count() >= 1, WAIT)
+        assert p.spin_until(lambda: (self.ack(-1) or True) and max(self.enc) >= 0, WAIT)   # ready: the run starts
         assert self.run(300), max(self.enc)
 
-    def status(self, pred, timeout=30.0):
+    def status(self, pred, timeout=WAIT):
         start_at = len(self.diag)
         assert self.probe.spin_until(lambda: any(pred(*d) for d in self.diag[start_at:]), timeout), self.diag[-1:]
         return next(d for d in self.diag[start_at:] if pred(*d))
@@ -711,7 +712,7 @@ def test_one_spindle_message_ahead_slows_nothing_and_steers_nothing(env, sender)
         peer = (d.probe.node.create_publisher(JointState, "spindle", qos.QOS_PHASE) if sender == "peer"
                 else d.pub_s)                                                          # another GID, or the same
         d.ready()
-        assert d.probe.spin_until(lambda: peer.get_subscription_count() >= 1, 30)
+        assert d.probe.spin_until(lambda: peer.get_subscription_count() >= 1, WAIT)
         d.samples(300)
         fakes = [spindle_msg(d.k + 5),                                # off the grid, the right angle there
                  JointState(name=["spindle"], position=[1.0], velocity=[W])]  # off the grid, any angle (fuzz)
