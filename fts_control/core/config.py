@@ -130,6 +130,21 @@ class CommissionConfig(View):
 
 
 @dataclass(frozen=True)
+class OscillationConfig(View):
+    """The oscillation guard (:mod:`fts_control.core.oscillation`) and what the controller does on a verdict."""
+
+    enabled: bool = _p("oscillation.enabled")
+    threshold_v: float = _p("oscillation.threshold_v")
+    blocks: int = _p("oscillation.blocks")
+    highpass_hz: float = _p("oscillation.highpass_hz")
+    notch_above_hz: float = _p("oscillation.notch_above_hz")
+    notch_zeta: float = _p("oscillation.notch_zeta")
+    max_notches: int = _p("oscillation.max_notches")
+    gain_step: float = _p("oscillation.gain_step")
+    min_gain_scale: float = _p("oscillation.min_gain_scale")
+
+
+@dataclass(frozen=True)
 class ReentryConfig(View):
     """Bumpless re-entry (:mod:`fts_control.core.reentry`) and the ILC's authority check."""
 

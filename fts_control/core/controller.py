@@ -35,13 +35,26 @@ record.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any, Mapping, NamedTuple, Sequence
 
 from . import commissioning, laws, reference
-from .config import ControllerConfig, IlcGains, ModelConfig, ObserverConfig, OutputLimits, RealtimeConfig, ReentryConfig
+from .config import (
+    ControllerConfig,
+    IlcGains,
+    ModelConfig,
+    ObserverConfig,
+    OscillationConfig,
+    OutputLimits,
+    PidGains,
+    RealtimeConfig,
+    ReentryConfig,
+)
 from .ilc import IlcMemory
 from .learning_filter import SlidingLaw, frequency_response, loop_matrices
+from .notch import Notch
 from .observer import DelayPredictor
+from .oscillation import Oscillation, OscillationGuard
 from .output_stage import CLAMP, NOT_LIMITED, SLEW, OutputStage
 from .reentry import LIMIT, REENTRY, ReentryBlend, rebase
 
@@ -159,6 +172,20 @@ class Controller:
         self.swap_samples = 0       # samples the last deferred update took to be swapped in
         self.swap_samples_max = 0
         self.last_marks = (0, 0)    # (samples, late) of the iteration that ended last
+        # issue 13: the oscillation guard and what it changed (kept across restarts: a property of the rig)
+        oc = OscillationConfig.from_params(p)
+        self.osc_cfg = oc
+        self.osc = OscillationGuard(ts, oc.threshold_v, oc.blocks, oc.highpass_hz) if oc.enabled else None
+        self.gain_scale = 1.0       # the feedback gains as configured, times this
+        self.auto_notch_hz: list[float] = []
+        self.oscillations: list[tuple[Oscillation, str]] = []     # verdicts and what was done (the last 20)
+        self.oscillation_count = 0
+        self.unlearned_oscillation = 0      # iterations not learned from because the loop oscillated in them
+        self._osc_taint = False
+        self._notch_width = float(p["notch.width"])
+        self._base_gains = self.law.gains            # the configured (live) gains, before gain_scale
+        # the law's output carries the model's inverse on the path (SMC/ASMC's u_eq, the PID's feed-forward)
+        self._osc_ff = not isinstance(self.law, laws.Pid) or self.law.feedforward
         self.reset_state()
 
     @property
@@ -187,6 +214,8 @@ class Controller:
         self.u_ilc = 0.0
         self.blend.cancel()
         self.notch.reset()
+        if self.osc is not None:
+            self.osc.reset()
         # the loop starts off its periodic orbit: that start-up transient is not repetitive, not learned from
         # (ilc.law model would echo it at every index; the update interpolates these bins)
         self._skip_record = START_SKIP if self.ilc is not None and self.ilc.law == "model" else 0
@@ -289,7 +318,9 @@ class Controller:
         law_gains = type(self.law).Gains.from_params(p)
         ilc_gains = IlcGains.from_params(p) if self.ilc is not None else None
         self.output.configure(OutputLimits.from_params(p))      # checks the range: raises before any change
-        self.law.set_gains(law_gains)
+        self._base_gains = law_gains
+        self.law.set_gains(self._scaled(law_gains))          # what the oscillation guard lowered stays lowered
+        self._osc_ff = not isinstance(self.law, laws.Pid) or self.law.feedforward
         if self.ilc is not None:
             self.ilc.set_gains(ilc_gains)
             self._designed_k = math.nan
@@ -413,6 +444,49 @@ class Controller:
         ilc.set_closed_loop(frequency_response(a, b, c, ilc.frequencies(), self.ts), (a, b, c))
         self._designed_k = k
 
+    # -- issue 13: the oscillation guard's verdicts ----------------------------------------------
+    def _scaled(self, g: Any) -> Any:
+        """The law's gains ``g`` times :attr:`gain_scale`: the surface's shape kept (lambda1 s, lambda2 s^2),
+        its reaching gain with it (k_n, eta, eta_max by s: the loop gain k_n + eta_hat/Delta by s), or the
+        PID's gains by s."""
+        s = self.gain_scale
+        if s == 1.0:
+            return g
+        if isinstance(g, PidGains):
+            return replace(g, kp=g.kp * s, ki=g.ki * s, kd=g.kd * s)
+        kw = {"lambda1": g.lambda1 * s, "lambda2": g.lambda2 * s * s, "k_n": g.k_n * s, "eta": g.eta * s}
+        if hasattr(g, "eta_max"):
+            kw["eta_max"] = g.eta_max * s
+        return replace(g, **kw)
+
+    def _on_oscillation(self, hit: Oscillation, u: float) -> None:
+        """The loop oscillates (core/oscillation.py): above ``oscillation.notch_above_hz`` a structural mode gets
+        a notch at ``hit.freq_hz`` (its state set to pass the present command ``u`` as it is: no bump); below
+        it, or with ``oscillation.max_notches`` placed, the feedback gains are scaled by
+        ``oscillation.gain_step`` (down to ``oscillation.min_gain_scale``) and the law re-enters bumplessly.
+        Either way the iteration is not learned from (its error is the oscillation's) and the learning filter
+        is recomputed on the new loop."""
+        oc = self.osc_cfg
+        self.oscillation_count += 1
+        if hit.freq_hz >= oc.notch_above_hz and len(self.auto_notch_hz) < oc.max_notches:
+            notch = Notch(hit.freq_hz, oc.notch_zeta, max(self._notch_width, 2.0 * oc.notch_zeta), self.ts)
+            notch.reset(u)
+            self.notch.sections.append(notch)
+            self.auto_notch_hz.append(hit.freq_hz)
+            action = f"notch at {hit.freq_hz:.0f} Hz"
+        elif self.gain_scale * oc.gain_step >= oc.min_gain_scale * (1.0 - 1e-9):
+            self.gain_scale *= oc.gain_step
+            self.law.set_gains(self._scaled(self._base_gains))
+            if self.observer.started:
+                self.reenter(self.u)
+            action = f"feedback gains x{self.gain_scale:.3g}"
+        else:
+            action = f"none: the gains are at oscillation.min_gain_scale {oc.min_gain_scale:g}"
+        self.oscillations = (self.oscillations + [(hit, action)])[-20:]
+        self._tainted = self._osc_taint = True
+        self._designed_k = math.nan
+        self._design_learning()
+
     # -- per sample --------------------------------------------------------------------------------
     def boundary(self) -> bool:
         """The spindle passed its index: learn from the finished iteration if allowed."""
@@ -426,6 +500,9 @@ class Controller:
         if self.require_arming and self._armed > 0:
             self._armed -= 1
         tainted, self._tainted = self._tainted, False
+        osc_taint, self._osc_taint = self._osc_taint, False
+        if allowed and osc_taint:
+            self.unlearned_oscillation += 1     # the oscillation's iteration: not learned from (said why)
         self._finish_pending()            # (computed within the revolution: never waits in practice)
         self._design_learning()           # the learning filter at the loop gain of now (eta_hat moves)
         n_it, n_late = self.it_samples, self.it_late
@@ -485,6 +562,7 @@ class Controller:
             u = self.law.step(x1, x2, z + r, vd + dr, ad + ddr, self._hold)
         else:
             u = self.law.step(x1, x2, z, vd, ad, self._hold)
+        u_law = u
         yd = path_eval(theta)[0]
         e = y - yd
         self.e = e
@@ -496,6 +574,16 @@ class Controller:
             u += ui * self.inv_b
         if self.notch:
             u = self.notch.step(u)
+        osc = self.osc
+        if osc is not None:
+            # the feedback's part of the command: the law's output less the model's inverse on the previewed path
+            # (eq. 8's u_eq on z). A loop's oscillation is there; a tool path's own demand (content above the
+            # guard's high-pass is legitimate) and the learned signal are not
+            if self._osc_ff:
+                u_law -= (self._model.a1 * z + self._model.a2 * vd + ad) * self.inv_b
+            hit = osc.step(u_law)
+            if hit is not None:
+                self._on_oscillation(hit, u)    # from the next sample on
         self.u_request = u
         out = self.output
         u, why = out.limit(u)

@@ -258,6 +258,29 @@ SPECS: tuple[Spec, ...] = (
        "laws' loop gain k_n + eta_hat/Delta (and the PID's gains) are bounded so that the sampled loop on the "
        "identified plant stays stable up to this factor more gain; 0 = no bound derived", 0.0, 10.0,
        node="controller"),
+    _s("oscillation.enabled", True, "the oscillation guard (core/oscillation.py): a loop that breaks into "
+       "oscillation (an unidentified lightly damped mode, more delay than predicted) is caught from the "
+       "high-passed command and made stable: a notch at it, or lower feedback gains; false = no guard",
+       node="controller"),
+    _s("oscillation.threshold_v", 0.15, "a block (3.2 ms) of the high-passed feedback command above this rms, V, "
+       "with one frequency carrying most of it, is hot (nominal rig: 3-13 mV; the grid's worst: 84 mV)",
+       1e-3, 10.0, node="controller"),
+    _s("oscillation.blocks", 3, "hot blocks in a row that are an oscillation (a transient decays within 1-2)",
+       1, 50, node="controller"),
+    _s("oscillation.highpass_hz", 500.0, "corner of the guard's high-pass, Hz (the tool path and the learned "
+       "signal below it)", 50.0, 4000.0, node="controller"),
+    _s("oscillation.notch_above_hz", 1500.0, "an oscillation above this frequency is a structural mode: a notch "
+       "is placed at it; below it (the feedback bandwidth) the feedback gains are lowered", 100.0, 5000.0,
+       node="controller"),
+    _s("oscillation.notch_zeta", 0.02, "damping of an automatic notch's zeros (the mode's own is not known: "
+       "0.02 with notch.width 0.3 takes its peak down by x15)", 0.001, 0.5, node="controller"),
+    _s("oscillation.max_notches", 2, "automatic notches at most; an oscillation above the split once they are "
+       "placed lowers the gains", 0, 8, node="controller"),
+    _s("oscillation.gain_step", 0.7, "each oscillation below the split scales the feedback by this: lambda1, "
+       "k_n, eta, eta_max by s, lambda2 by s^2 (the surface's shape kept), the PID gains by s", 0.1, 0.95,
+       node="controller"),
+    _s("oscillation.min_gain_scale", 0.1, "the feedback is not scaled below this; an oscillation after it is "
+       "left to the safety layer (saturation trip)", 0.01, 1.0, node="controller"),
     _s("reentry.blend_time", 3e-3, "bumpless re-entry (core/reentry.py): after an open-loop interval or a "
        "limited sample the law's reference is blended from the measured state back to z(theta) over this "
        "long, s; 0 = off (the limiter then holds state the law does not know: issue 9's limit cycle)",

@@ -162,6 +162,7 @@ class ControllerNode(LifecycleNode):
         self._k_seen = -1
         self._deferred_failed_seen = 0
         self._unlearned_seen = 0
+        self._osc_unlearned_seen = 0
         self.indexes = 0                           # spindle indexes seen = iterations ended (the supervisor's count)
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -566,6 +567,9 @@ class ControllerNode(LifecycleNode):
         core = self.core
         if self._announcement_missing:
             why = "the supervisor's announcement of the previous boundary had not come"
+        elif core.unlearned_oscillation != self._osc_unlearned_seen:
+            hit, action = core.oscillations[-1]
+            why = f"the loop oscillated in the iteration ({hit.freq_hz:.0f} Hz: {action}), not the law's error"
         elif core.unlearned_late != self._unlearned_seen:
             n, late = core.last_marks
             why = (f"{late} of {n} commands late (more than ilc.max_bad_fraction {core.max_bad_fraction:g}): "
@@ -573,6 +577,7 @@ class ControllerNode(LifecycleNode):
         else:
             why = "samples lost or rejected in the iteration, or the trace was unusable"
         self._unlearned_seen = core.unlearned_late
+        self._osc_unlearned_seen = core.unlearned_oscillation
         self.skipped_boundaries += 1
         self.last_skip = f"boundary {core.boundaries} at t = {t_ns * 1e-9:.4f} s: {why}"
         if self.defer is not None:                   # composed real time: log and publish off the hot path
@@ -778,6 +783,13 @@ class ControllerNode(LifecycleNode):
         if ilc is not None and ilc.law == "model" and ilc.phase_adapt:
             # the rig's phase against the model's T per band (ilc.phase_adapt): what the learning corrects by
             values["ilc_phase_deg"] = " ".join(f"{hz:.0f}Hz:{deg:+.0f}" for hz, deg in ilc.measured_phase())
+        self._log_oscillations(c)
+        if c.osc is not None:       # issue 13: the oscillation guard, and what it changed on this rig
+            values.update(oscillations=c.oscillation_count, gain_scale=f"{c.gain_scale:.4g}",
+                          auto_notch_hz=" ".join(f"{f:.0f}" for f in c.auto_notch_hz) or "-")
+            if c.oscillations:
+                hit, action = c.oscillations[-1]
+                values["last_oscillation"] = f"{hit.freq_hz:.0f} Hz, {hit.rms_v:.3g} V rms: {action}"
         if self.bad_boundaries:
             values["refused.iteration_boundary"] = self.bad_boundaries
         values.update(self._input_values())
@@ -802,6 +814,10 @@ class ControllerNode(LifecycleNode):
             level, msg = DiagnosticStatus.WARN, self._no_sample_message(idle, values["encoder_publishers_in_graph"])
         elif self.callback_errors.total:
             level, msg = DiagnosticStatus.WARN, f"{self.callback_errors.total} messages or calls refused by an error"
+        elif c.oscillation_count:
+            level, msg = DiagnosticStatus.WARN, (f"the loop oscillated {c.oscillation_count} times (last: "
+                                                 f"{values['last_oscillation']}): identify the rig and load its "
+                                                 "file (README, Commissioning)")
         elif self.skipped_boundaries:
             level, msg = DiagnosticStatus.WARN, (f"{self.skipped_boundaries} boundaries did not learn "
                                                  f"(last: {self.last_skip})")
@@ -826,6 +842,18 @@ class ControllerNode(LifecycleNode):
             level, msg = DiagnosticStatus.OK, "active" if self.active else "inactive (safe voltage)"
         return DiagnosticStatus(level=level, name=name, message=msg, hardware_id="fts_control",
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def _log_oscillations(self, c: Any) -> None:
+        """Each verdict of the core's oscillation guard, logged once (here, at the status rate: off the hot path)."""
+        key, done = getattr(self, "_osc_logged", (None, 0))
+        if key is not c:
+            done = 0
+        new = c.oscillation_count - done
+        if new > 0:
+            for hit, action in c.oscillations[-min(new, len(c.oscillations)):]:
+                self.get_logger().warning(f"the loop oscillated at {hit.freq_hz:.0f} Hz ({hit.rms_v:.3g} V rms of "
+                                          f"the high-passed command, sample {hit.sample}): {action}")
+        self._osc_logged = (c, c.oscillation_count)
 
     def _no_sample_for(self) -> float | None:
         """Seconds active without a single encoder sample, once that is more than :data:`NO_SAMPLE_WARN_S`."""

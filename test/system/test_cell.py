@@ -6,6 +6,7 @@ is for an event (an iteration's metrics, the process ending) under a generous ov
 timeout, never a fixed window of wall time: a busy machine only makes them slower.
 """
 import math
+import re
 
 import pytest
 from rosutil import Probe, isolated_env, metrics_reader, start, stop
@@ -163,3 +164,19 @@ def test_parameters_and_services_answer_during_a_run():
         probe.close()
     rms = [got[i]["e_rms_true_nm"] for i in range(1, 9)]
     assert rms[-1] < 100.0, rms                     # frozen learning keeps playing the learned signal
+
+
+def test_composed_on_a_rig_with_more_delay_catches_its_oscillation_as_offline():
+    """Two samples of computation delay, the defaults not commissioned (issue 13): the controller's oscillation
+    guard lowers its gains at the same sample as offline, the numbers equal the offline run's, and it says so."""
+    over = {"plant.delay_samples": 2}
+    got, out = run_cell(isolated_env(), ["--ros-args", "-p", "plant.delay_samples:=2"], namespace="axis_d")
+    ref = list(run(P.load("nominal", overrides={"law": "ilc_asmc", **over}), ITER))
+    assert len(got) >= ITER, out
+    for m in ref:
+        g = got[m.iteration]
+        assert g["e_rms_true_nm"] == pytest.approx(m.e_rms_nm, rel=1e-9), out
+        assert g["e_max_true_nm"] == pytest.approx(m.e_max_nm, rel=1e-9), out
+    assert re.search(r"the loop oscillated at 6\d\d Hz .*: feedback gains x0.7", out), out
+    # the boundary it did not learn at is said, with its reason (no silent loss, issue 11)
+    assert re.search(r"boundaries did not learn \(last: boundary 1 .*: the loop oscillated in the iteration", out), out
