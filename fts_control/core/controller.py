@@ -468,7 +468,10 @@ class Controller:
         is recomputed on the new loop."""
         oc = self.osc_cfg
         self.oscillation_count += 1
-        if hit.freq_hz >= oc.notch_above_hz and len(self.auto_notch_hz) < oc.max_notches:
+        # a line at (or next to) Nyquist, sample-to-sample (a peer's garbage samples make one too), is not notched:
+        # a notch there has no room; the gains are lowered instead
+        notchable = oc.notch_above_hz <= hit.freq_hz < 0.95 * 0.5 / self.ts
+        if notchable and len(self.auto_notch_hz) < oc.max_notches:
             notch = Notch(hit.freq_hz, oc.notch_zeta, max(self._notch_width, 2.0 * oc.notch_zeta), self.ts)
             notch.reset(u)
             self.notch.sections.append(notch)

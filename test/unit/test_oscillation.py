@@ -117,3 +117,14 @@ def test_on_the_nominal_rig_the_guard_only_looks(law):
     c, rms = run({"law": law})
     _, rms_off = run({"law": law, "oscillation.enabled": False})
     assert c.oscillation_count == 0 and rms == rms_off
+
+
+def test_a_line_at_nyquist_lowers_the_gains_and_never_raises():
+    """Sample-to-sample alternation (a peer's garbage samples can make one): no notch can sit at Nyquist (the
+    fuzz campaign killed a controller this way); the verdict lowers the gains instead."""
+    from fts_control.core.controller import Controller
+    from fts_control.core.oscillation import Oscillation
+    c = Controller(P.load("nominal", overrides={"law": "smc"}))
+    c._on_oscillation(Oscillation(5000.0, 1.0, 0.9, 100), 0.0)
+    c._on_oscillation(Oscillation(4900.0, 1.0, 0.9, 400), 0.0)
+    assert not c.auto_notch_hz and c.gain_scale == pytest.approx(0.49), c.oscillations
