@@ -164,6 +164,7 @@ class RealtimeConfig(View):
     priority: int = _p("realtime.priority")
     cpu: int = _p("realtime.cpu")
     mlock: bool = _p("realtime.mlock")
+    preroll_samples: int = _p("realtime.preroll_samples")
     ilc_worker: bool = _p("realtime.ilc_worker")
 
 
@@ -204,6 +205,7 @@ class SafetyLimits(View):
     saturation_fraction: float = _p("safety.saturation_fraction")
     saturation_window: int = _p("safety.saturation_window")
     liveness_timeout: float = _p("safety.liveness_timeout")
+    short_gap: int = _p("safety.short_gap")
 
 
 @dataclass(frozen=True)

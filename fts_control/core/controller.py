@@ -206,6 +206,7 @@ class Controller:
         self._theta_prev = NAN
         self._hold = False
         self.u = 0.0
+        self._u_dac_before = 0.0          # the command before the last (what a drive holds when the last is late)
         self.u_request = 0.0
         self.limited = NOT_LIMITED
         self.yd = 0.0
@@ -234,6 +235,20 @@ class Controller:
         if missed > 0:
             self.observer.coast(missed, u_out)
         self._reenter_u = float(u_out)
+
+    def coast(self, u_out: float, missed: int) -> None:
+        """A short gap (``safety.short_gap``): ``missed`` samples unseen while the DAC held ``u_out``.
+
+        The observer is coasted through them and the law goes on (no re-entry: at a 1-2 sample skip it
+        asked the law to follow a re-based reference, and skips every few tens of samples grew into a
+        following-error fault); the samples count as not the law's, like late commands
+        (``ilc.max_bad_fraction``), and the errors of the next ``ilc.bad_window`` samples are not learned.
+        """
+        self.observer.coast(missed, u_out)
+        self.it_late += missed
+        self.it_samples += missed
+        if self.bad_window > self._skip_record:
+            self._skip_record = self.bad_window
 
     def _rebase(self, u_out: float, x1: float, x2: float, yd: float, vd: float, ad: float, u_ilc: float,
                 kind: str) -> None:
@@ -392,6 +407,10 @@ class Controller:
         self.late_marks += 1
         if self.bad_window > self._skip_record:
             self._skip_record = self.bad_window
+        # the drive held what was on its DAC over the interval this command was for, the command before (late
+        # or not, it came within two periods), and puts this one on at its next latch: the predictor propagates
+        # the held one over that interval (offline, 10 % of commands late: 148 nm against 151.5 without)
+        self.observer.hold_last(self._u_dac_before)
 
     def _submit_update(self) -> None:
         job = DeferredUpdate(self.ilc, self.ilc.take_trace(), self.inv_b)
@@ -604,6 +623,6 @@ class Controller:
             elif self._pending is None:
                 ilc.record(j, e)
         blend.advance()
-        self.u = u
+        self._u_dac_before, self.u = self.u, u
         self.observer.commit(u)
         return u

@@ -96,6 +96,18 @@ class DelayPredictor:
                 self._next = (x0, x1, x2)
         return x0, x1
 
+    def hold_last(self, u_held: float) -> None:
+        """The command just committed reached the drive after its latch: ``u_held`` (what the DAC had) acted over
+        its interval instead (issue 12; the controller's own latency measure says so)."""
+        if self.delay:
+            self._sent[-1] = u_held
+        else:
+            x0, x1, x2 = self._post
+            phi, g = self._phi, self._gam
+            self.x = [phi[0][0] * x0 + phi[0][1] * x1 + phi[0][2] * x2 + g[0] * u_held,
+                      phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u_held,
+                      x2]
+
     def commit(self, u: float) -> None:
         """Record the command sent at sample k (it acts from k + delay); advance the prior."""
         if self.delay:

@@ -286,6 +286,11 @@ SPECS: tuple[Spec, ...] = (
        "long, s; 0 = off (the limiter then holds state the law does not know: issue 9's limit cycle)",
        0.0, 0.1, node="controller"),
     # --- real time (issue 12): the free-running loop, per-sample marks, timing --------------------------
+    _s("safety.short_gap", 2, "a stamp gap of at most this many samples (a free-running drive that skipped the "
+       "sample(s) it latched while the controller was late) is coasted through: the law goes on, the samples are "
+       "marked like late commands (ilc.max_bad_fraction); a longer gap re-enters the law and pauses learning for "
+       "the iteration. Re-entering at every 1-2 sample skip grew into a following-error fault (README Real time); "
+       "0 = every gap re-enters", 0, 100, node="controller"),
     _s("realtime.deadline", 1e-4, "a command that leaves the controller later than this after its sample was "
        "latched (its stamp) misses the drive's next latch: marked late, per sample, s (one sample period); "
        "0 = no marks (a cell whose pace is not its stamps': lockstep with the wall-clock watchdog)",
@@ -301,8 +306,12 @@ SPECS: tuple[Spec, ...] = (
        0.0, 1e-2, node="controller"),
     _s("realtime.priority", 50, "real-time loop: SCHED_FIFO priority of the hot thread (0: ordinary scheduling; "
        "refused without CAP_SYS_NICE: logged)", 0, 99, node="controller"),
-    _s("realtime.cpu", -1, "real-time loop: pin the hot thread to this CPU (-1: no affinity; the slow thread "
-       "goes to the others)", -1, 1023, node="controller"),
+    _s("realtime.cpu", -1, "real-time loop: pin the hot thread, and the slow thread beside it at a lower priority, "
+       "to this CPU (-1: the last CPU the process may use; -2: no affinity, both threads float: measured 3x "
+       "the missing samples, README Real time)", -2, 1023, node="controller"),
+    _s("realtime.preroll_samples", 300, "real-time loop with the simulator: its first this many samples are paced "
+       "by the controller's answers, then the sample clock runs (the hot path's first calls are cold: 100-400 us; "
+       "README Real time); 0 = the clock from sample 0", 0, 100000, node="controller"),
     _s("realtime.mlock", True, "real-time loop: mlockall(MCL_CURRENT | MCL_FUTURE) (no page faults on the hot "
        "path; refused without CAP_IPC_LOCK: logged)", node="controller"),
     _s("realtime.ilc_worker", True, "real-time loop: compute the ILC update on a worker from the trace taken at "

@@ -88,6 +88,8 @@ class SafeController:
         self._t_out = -INF              # now_s of the last output
         self._last_good_stamp = -1
         self._gap_ns = int(1.5 * self.ts * 1e9)
+        self._short_gap = int(alarms.short_gap) if alarms is not None else 0
+        self.short_gaps = 0                 # gaps of <= safety.short_gap samples coasted through
         self._ts_ns = self.ts * 1e9
         # the alarms (0: off)
         self.following_error_max = float(alarms.following_error_max) if alarms is not None else 0.0
@@ -140,13 +142,19 @@ class SafeController:
             return self.output.u
         ctrl = self.controller
         if self._last_good_stamp >= 0 and stamp_ns - self._last_good_stamp > self._gap_ns:
-            # samples were lost or rejected in their slot: the held output left a transient that is
-            # not the plant's repeatable behaviour, so this iteration is not learned from
-            self._pause_learning()
-            # ... and the law re-enters from the measured state, the observer coasted through the gap
             missed = int(round((stamp_ns - self._last_good_stamp) / self._ts_ns)) - 1
-            ctrl.reenter(self.output.u, missed if missed > 0 else 0)
-            self.reentries += 1
+            if 0 < missed <= self._short_gap:
+                # a drive that skipped a sample or two while the controller was late: the DAC held the output,
+                # the observer coasts through, the law goes on; the samples count as not the law's
+                ctrl.coast(self.output.u, missed)
+                self.short_gaps += 1
+            else:
+                # samples were lost or rejected in their slot: the held output left a transient that is
+                # not the plant's repeatable behaviour, so this iteration is not learned from
+                self._pause_learning()
+                # ... and the law re-enters from the measured state, the observer coasted through the gap
+                ctrl.reenter(self.output.u, missed if missed > 0 else 0)
+                self.reentries += 1
         self._last_good_stamp = stamp_ns
         u = ctrl.step(y, theta, omega)
         self.steps += 1
@@ -358,7 +366,7 @@ class SafeController:
             "saturation_trips": self.saturation_trips,
             "max_following_error": self.max_following_error,
             "saturated_in_window": self._sat_n,
-            "reentries": self.reentries,
+            "reentries": self.reentries, "short_gaps": self.short_gaps,
             "rebases_on_limit": ctrl.rebases,
             "refused_ilc_updates": ctrl.refused_updates,
         }

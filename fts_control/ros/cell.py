@@ -41,9 +41,11 @@ def ros_args(scenario: str, profile: str, files: list[str], law: str, iterations
         args += ["-p", f"extra_subscribers:={max(extra_subscribers, ack_recorders)}",
                  "-p", f"lockstep.acknowledgers:={1 + ack_recorders}"]
     if mode == "free_running":
-        # the watchdog runs on the wall clock, with a timeout a non-real-time host can keep; nobody waits
+        # the watchdog runs on the wall clock, with a timeout a non-real-time host can keep; nobody waits; a drive
+        # that skipped a few samples (the controller late) stays on the stream: at the lockstep window of 2 samples a
+        # 2-sample skip was rejected as stamp_ahead, the output held for safety.stamp_follow samples (2026-12-23)
         args += ["-p", "safety.time_base:=wall", "-p", "safety.watchdog_timeout:=0.05",
-                 "-p", "lockstep.wait:=0.0", "-p", "lockstep.phase_wait:=0.0"]
+                 "-p", "safety.stamp_window:=0.001", "-p", "lockstep.wait:=0.0", "-p", "lockstep.phase_wait:=0.0"]
     return args + extra
 
 

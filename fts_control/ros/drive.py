@@ -46,6 +46,7 @@ runs the composed cell through it and checks that an outside reader still gets b
 """
 from __future__ import annotations
 
+import time
 from typing import Callable, Protocol
 
 
@@ -93,6 +94,30 @@ class SimulatedDrive:
 
     def start(self) -> None:
         self.sim.start()
+
+    def preroll(self, n: int) -> int:
+        """Serve the next ``n`` samples as fast as the controller answers (each latched when the last command is on
+        the DAC), then run the sample clock from there; returns how many were served.
+
+        Simulator only: the plant's time is its sample count, so pacing the first samples by the answer changes no
+        number.  It lets the hot path's first calls (cold code and caches: 100-400 us each here, against ~50 us
+        warm) pass before the deadline counts; without it the first ~30 latches find no command and the loop,
+        kicked at its start, latched a following-error fault in iteration 1 (2026-12-23).  A rig's drive starts its
+        clock at once; its controller is warm from holding the tool before the cut."""
+        sim = self.sim
+        served = 0
+        while served < n and not sim.stopped:
+            now = time.monotonic()
+            sim._t0 = now - (sim.plant.k + 1) * self.period        # the next latch is due now
+            sim.tick(now)
+            served += 1
+        self.resume()
+        return served
+
+    def resume(self) -> None:
+        """The sample clock runs from now: the next latch one period ahead (after :meth:`preroll`, a pause)."""
+        sim = self.sim
+        sim._t0 = time.monotonic() - sim.plant.k * self.period
 
     def next_latch(self) -> float | None:
         sim = self.sim

@@ -68,6 +68,9 @@ SWITCH_INTERVAL = 5e-5
 SLOW_WAIT = 0.1
 MCL_CURRENT, MCL_FUTURE = 1, 2
 DEBUG: list | None = [] if os.environ.get("FTS_RT_DEBUG") else None   # (kind, what, t, dt): FTS_RT_DEBUG=1
+#: the controller's drain of ``iteration_boundary`` / ``active_tool_path`` in the loop (the composed supervisor's
+#: announcements are drained as they are made; this serves other publishers: a CNC's tool path), s
+FROM_NODE_PERIOD = 0.25
 #: how often the slow thread looks whether a gated per-sample topic has readers, s
 GATE_PERIOD = 0.1
 #: service calls whose duration is logged (the per-sample cost of the hot path), from the start
@@ -168,6 +171,26 @@ class DutyGovernor:
         return self.spin
 
 
+def hot_cpu(cfg: RealtimeConfig) -> set[int] | None:
+    """The CPU of the hot thread and of the slow thread beside it (``realtime.cpu``; -1: the last the process may
+    use, -2: none).
+
+    Both threads on one CPU, the slow one at a lower SCHED_FIFO priority: it runs only while the hot thread
+    sleeps, so it can never ask the running hot thread for the GIL; the hot thread waits for the GIL at most
+    once a sample, at its wake-up, inside its spin.  On two CPUs the threads run at once and trade the GIL every
+    switch interval while the slow thread has work.  Measured (composed, rate 1.0, quiet, 2026-12-23): samples
+    missing their latch 33-39 % with the slow thread elsewhere or floating, 5-13 % beside the hot thread.
+    """
+    if cfg.cpu >= 0:
+        return {cfg.cpu}
+    if cfg.cpu == -2:
+        return None
+    try:
+        return {max(os.sched_getaffinity(0))}
+    except (OSError, AttributeError, ValueError):
+        return None
+
+
 def ordinary_scheduling() -> None:
     """Back to SCHED_OTHER for the calling thread (after the loop)."""
     try:
@@ -244,11 +267,26 @@ class SlowThread(threading.Thread):
         self.job_max_s = 0.0
         self.job_max_name = ""
         self.applied: dict[str, Any] = {}
+        #: set after the first executor pass (the loop starts the drive then: that pass's Python is not on a sample)
+        self.settled = threading.Event()
+        self.in_wait = False                 # inside the executor's wait (wait_idle looks)
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on this thread soon (from the hot thread: an append and a trigger)."""
         self._jobs.append(fn)
         self._wake.trigger()
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Block until no job is queued and the thread has sat in its executor wait for 3 looks in a row, 1 ms
+        apart (or ``timeout``: keep it under the controller's watchdog timeout, the clock is paused meanwhile)."""
+        t_end = time.monotonic() + timeout
+        quiet = 0
+        while time.monotonic() < t_end:
+            quiet = quiet + 1 if (not self._jobs and self.in_wait) else 0
+            if quiet >= 3:
+                return True
+            time.sleep(0.001)
+        return False
 
     def stop(self, timeout: float = 5.0) -> None:
         self._stop_flag = True
@@ -264,7 +302,8 @@ class SlowThread(threading.Thread):
         try:
             while not self._stop_flag and self.executor.context.ok():
                 self._run_jobs()
-                self._spin_once()
+                self._spin_once(SLOW_WAIT if self.settled.is_set() else 0.0)
+                self.settled.set()
                 now = time.monotonic()
                 if now - self._gate_t >= GATE_PERIOD:
                     self._gate_t = now
@@ -274,6 +313,7 @@ class SlowThread(threading.Thread):
         except (ExternalShutdownException, ShutdownException):
             pass
         finally:
+            self.settled.set()
             ordinary_scheduling()
 
     def _run_jobs(self) -> None:
@@ -293,11 +333,14 @@ class SlowThread(threading.Thread):
                 self.job_max_s = dt
                 self.job_max_name = getattr(fn, "__qualname__", repr(fn))
 
-    def _spin_once(self) -> None:
+    def _spin_once(self, timeout: float = SLOW_WAIT) -> None:
+        self.in_wait = True
         try:
-            handler, entity, _node = self.executor.wait_for_ready_callbacks(timeout_sec=SLOW_WAIT)
+            handler, entity, _node = self.executor.wait_for_ready_callbacks(timeout_sec=timeout)
         except (TimeoutException, ConditionReachedException):
             return
+        finally:
+            self.in_wait = False
         try:
             if isinstance(entity, (Timer, GuardCondition)):
                 handler()                 # diagnostics timers read; the wake-up runs no code of its own
@@ -347,15 +390,10 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     drive.connect([ctl.spindle.on_message, sup.on_spindle], ctl.on_encoder, [sup.on_encoder], set_latched)
     ctl.command_sink = drive.on_command
     ctl._deadline = drive.period          # composed: the command must be at the drive before its next latch
-    hot_cpus = {cfg.cpu} if cfg.cpu >= 0 else None
-    others = None
-    if hot_cpus:
-        try:
-            others = set(os.sched_getaffinity(0)) - hot_cpus or None
-        except (OSError, AttributeError):
-            others = None
+    hot_cpus = hot_cpu(cfg)
+    # the slow thread on the hot thread's CPU, below it: it runs only while the hot one sleeps (see hot_cpu)
     slow = SlowThread(executor, lock, errors, ctl, priority=max(cfg.priority - 10, 1) if cfg.priority else 0,
-                      cpus=others, log=log)
+                      cpus=hot_cpus, log=log)
     for node, attr in ((sim, "pub_enc"), (sim, "pub_spindle"), (sim, "pub_clock"), (ctl, "pub_cmd"),
                        (ctl, "pub_state")):
         pub = getattr(node, attr, None)
@@ -364,7 +402,23 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             gate.refresh()
             setattr(node, attr, gate)
             slow.gates.append(gate)
-    ctl.defer = sup.defer = slow.submit
+    ctl.defer = slow.submit
+    sup.acks = False                      # no credit to give a free-running drive (a publish here: ~170 us)
+
+    def sup_defer(fn: Callable[[], None]) -> None:
+        """The supervisor's end of an iteration, then the controller takes the boundary it announced at once."""
+        def end_of_iteration() -> None:
+            fn()
+            with lock:
+                ctl.boundary_in.drain()
+                ctl.path_in.drain()
+        end_of_iteration.__qualname__ = getattr(fn, "__qualname__", "end_of_iteration")
+        slow.submit(end_of_iteration)
+    sup.defer = sup_defer
+    # every wake of the slow thread is ~0.3 ms of Python that the co-located hot thread waits for at its wake-ups
+    # (the GIL): the announcements come through sup_defer, the timers only serve what other nodes publish
+    for taker in (ctl.boundary_in, ctl.path_in):
+        taker.timer.timer_period_ns = int(FROM_NODE_PERIOD * 1e9)
     sup.timing_source = ctl.timing_done.get
     core = ctl.core
     if core is not None and cfg.ilc_worker and core.ilc is not None:
@@ -375,11 +429,12 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     gc.freeze()                           # start-up objects: never scanned again
     gc.disable()
     sys.setswitchinterval(SWITCH_INTERVAL)
-    applied = os_setup(cfg, log)
+    applied = os_setup(cfg, log, cpus=hot_cpus)
     log(f"realtime: hot thread {'SCHED_FIFO ' + str(applied['fifo']) if applied['fifo'] else 'SCHED_OTHER'}, "
         f"cpu {applied['cpu'] or 'any'}, mlockall {'on' if applied['mlock'] else 'off'}, "
         f"ILC update {'on the slow thread' if core is not None and core.defer else 'inline'}")
     slow.start()
+    slow.settled.wait(5.0)                # its first executor pass (tens of ms of Python) before the first latch
     share = rt_throttle()
     # the kernel's RT throttle minus a margin for the slow thread's FIFO time on the same CPU
     governor = DutyGovernor(cfg.spin_time, None if share is None or not applied["fifo"] else share - 0.1)
@@ -391,6 +446,20 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     try:
         with lock:
             drive.start()
+            preroll = getattr(drive, "preroll", None)     # (the simulator's: see SimulatedDrive.preroll)
+            if preroll is not None and cfg.preroll_samples:
+                deadline, ctl._deadline = ctl._deadline, 0.0  # paced by the answers: none is late
+                try:
+                    preroll(cfg.preroll_samples)
+                finally:
+                    ctl._deadline = deadline
+        if preroll is not None and cfg.preroll_samples:
+            # what the pre-roll queued for the slow thread (the index's jobs, executor events) runs before the clock
+            # does: run while the hot thread serves latches, it held the GIL at each wake-up and every other sample
+            # was skipped (2026-12-23)
+            slow.wait_idle(0.03)
+            with lock:
+                drive.resume()
         while not (sup.done or drive.done) and rclpy.ok():
             nxt = drive.next_latch()
             if nxt is None:

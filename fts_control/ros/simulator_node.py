@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from typing import Any
 
 import rclpy
@@ -118,6 +119,10 @@ class SimulatorNode(Node):
         self._local: tuple | None = None   # composed with its controller: direct sinks (connect_local)
         self._cmd_at = 0.0                 # composed: host time the newest command came
         self._u_dac = 0.0                  # composed: the command on the DAC
+        # composed: (host time it came, volts) of the commands not on the DAC yet; at a latch the DAC takes the
+        # newest that had come by then (a late command is applied at the next latch, not dropped when the one
+        # after it is late too: that left the DAC open-loop for many samples, 2026-12-23)
+        self._cmd_queue: deque[tuple[float, float]] = deque(maxlen=8)
         self._period = self.p["sample_time"] / self.p["rate_factor"]
 
     # -- per sample ---------------------------------------------------------------
@@ -187,6 +192,7 @@ class SimulatorNode(Node):
                 self.late_commands += 1
             elif self._local is not None:    # composed: judged on the host clock against the next latch
                 self._cmd_at = time.monotonic()
+                self._cmd_queue.append((self._cmd_at, u))
                 if self._cmd_at > self._t0 + (k + 1) * self._period:
                     self.late_commands += 1
             self._newest_cmd = k
@@ -399,8 +405,9 @@ class SimulatorNode(Node):
             if self._local is not None:
                 # composed, latches served late after a stall: the DAC holds what it had at the latch's host time
                 latch = self._t0 + (self.plant.k + 1) * ts
-                if self._cmd_at <= latch:
-                    self._u_dac = self.u_last
+                q = self._cmd_queue
+                while q and q[0][0] <= latch:
+                    self._u_dac = q.popleft()[1]
                 if self._got_command_for != self.k or self._cmd_at > latch:
                     self.missing_commands += 1
                 self._apply(self._u_dac)
@@ -434,6 +441,11 @@ class SimulatorNode(Node):
         self._wall_start = time.monotonic()
         self._t0 = self._wall_start
         self.publish_sample()
+        if self._local is not None:
+            # composed: the sample clock runs from the first command on the DAC.  Sample 0's one-off costs (first
+            # calls, ~1.5 ms here: its command is marked late) would otherwise make the next ten or so latches
+            # find no command, a start-up kick the loop answered with a following-error fault (2026-12-23)
+            self._t0 = self._cmd_at = time.monotonic()
 
     @property
     def done(self) -> bool:

@@ -92,6 +92,9 @@ class SupervisorNode(Node):
         self._progress = JointState(name=["taken"], position=[-1.0])
         self._progress.header.frame_id = f"{self.get_fully_qualified_name()}@{os.getpid()}"
         self.ack_every = self.p["lockstep.ack_every"]
+        #: per-sample acknowledgements on; off in the composed real-time loop: a free-running drive takes no credit
+        #: (``lockstep.ack_window`` is lockstep's), and each one cost that loop ~170 us (2026-12-23)
+        self.acks = True
         self._acked_k = -1
         self._ack_wall = 0.0
         # what the controller reports on /diagnostics: boundaries it did not learn
@@ -213,7 +216,7 @@ class SupervisorNode(Node):
             self.missed_samples += max(k - self._k_prev - 1, 0)
             self._it_missed += max(k - self._k_prev - 1, 0)
         self._k_prev = k
-        if k - self._acked_k >= self.ack_every:
+        if k - self._acked_k >= self.ack_every and self.acks:
             self.ack(k)
         if theta < self._theta_prev - PI:
             if self.defer is not None:       # composed real time: metrics, table and announcement off the hot path

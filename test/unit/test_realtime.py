@@ -201,3 +201,52 @@ def test_os_setup_logs_each_refusal(monkeypatch):
     assert got["fifo"] == 0 and got["cpu"] is None
     assert any("SCHED_FIFO" in ln and "refused" in ln for ln in lines)
     assert any("affinity" in ln and "refused" in ln for ln in lines)
+
+
+def test_a_late_command_is_predicted_as_the_command_the_drive_held():
+    """A command that missed its latch never acted: the DAC held the one before (issue 12)."""
+    from fts_control.core.config import ObserverConfig
+    from fts_control.core.model import SecondOrderModel
+    from fts_control.core.observer import DelayPredictor
+    p = P.load("nominal")
+    model = SecondOrderModel(p["model.a1"], p["model.a2"], p["model.b"])
+    for delay in (0, 1, 2):
+        cfg = ObserverConfig(delay_samples=delay, accel_noise=p["observer.accel_noise"],
+                             dist_noise=p["observer.dist_noise"])
+        late, held = DelayPredictor(model, TS, cfg), DelayPredictor(model, TS, cfg)
+        for obs, u2 in ((late, 0.7), (held, 0.2)):
+            obs.update(1e-6)
+            obs.commit(0.2)
+            obs.update(1.1e-6)
+            obs.commit(u2)
+        late.hold_last(0.2)
+        assert late.update(1.2e-6) == held.update(1.2e-6), delay
+        late.commit(0.3)
+        held.commit(0.3)
+        assert late.update(1.3e-6) == held.update(1.3e-6), delay
+
+
+def test_a_late_mark_predicts_the_held_command_over_its_interval():
+    """The observer gets the command before the late one for the late one's interval; the law's output is unchanged."""
+    loop, hook = _loop(late_at=(5100,))
+    seen = {}
+
+    def spy(s, c):
+        if s.k == 5099:
+            seen["before"] = c.u
+        hook(s, c)
+        if s.k == 5100:
+            seen["sent"], seen["predicted"] = c.u, c.observer._sent[-1]
+    for _ in loop.run(10**6, on_sample=spy, max_samples=5101):
+        pass
+    assert seen["predicted"] == seen["before"] != seen["sent"]
+
+
+def test_the_slow_thread_shares_the_hot_threads_cpu(monkeypatch):
+    from types import SimpleNamespace
+
+    from fts_control.ros import realtime
+    monkeypatch.setattr(realtime.os, "sched_getaffinity", lambda _pid: {0, 1, 3})
+    assert realtime.hot_cpu(SimpleNamespace(cpu=2)) == {2}
+    assert realtime.hot_cpu(SimpleNamespace(cpu=-1)) == {3}          # the last the process may use
+    assert realtime.hot_cpu(SimpleNamespace(cpu=-2)) is None         # floating

@@ -462,6 +462,35 @@ def test_lost_samples_pause_learning_for_the_iteration():
     assert c_gap.learning                         # and learning came back after the next boundary
 
 
+def _safe_with_alarms(**ov):
+    p = make_params(**{"safety.slew_rate": 1e7, "safety.following_error_max": 0.0,
+                       "safety.saturation_fraction": 0.0, **ov})
+    c = Controller(p)
+    limits = SafetyLimits.from_params(p)
+    return SafeController(c, InputGuard.from_limits(limits), Watchdog(1.0, 1.0, 0.1), 0.0, limits), c
+
+
+@pytest.mark.parametrize("lost, short", [(1, True), (2, True), (3, False)])
+def test_a_short_gap_is_coasted_through_and_a_longer_one_re_enters(lost, short):
+    """Issue 12: a free-running drive skips the sample(s) it latched while the controller was late (1-2 here):
+    the law goes on, the samples count as not the law's; a longer gap re-enters and pauses learning."""
+    ov = {"safety.short_gap": 2, "ilc.max_bad_fraction": 1.0, "safety.stamp_window": 1e-3,   # (cell.ros_args)
+          "safety.watchdog_timeout": 0.05}
+    sc, c = _safe_with_alarms(samples_per_iteration=N_BINS, **ov)
+    ref, c_ref = _safe_with_alarms(samples_per_iteration=N_BINS, **ov)
+    for k, smp in enumerate(good_samples(600)):
+        ref.step(*smp)
+        if not 150 <= k < 150 + lost:
+            sc.step(*smp)
+            if k == 150 + lost:
+                marks = c.it_late
+    assert (sc.short_gaps, sc.reentries) == ((1, 0) if short else (0, 1))
+    if short:
+        assert marks == lost and c.learning and c.ilc.iterations == c_ref.ilc.iterations   # learned, marked
+    else:
+        assert c.ilc.iterations < c_ref.ilc.iterations
+
+
 def test_a_clamped_sample_is_not_learned_from():
     # without the re-entry (reentry.blend_time 0) the law keeps asking for more than the clamp
     p = make_params(samples_per_iteration=N_BINS, u_max=0.01, **{"reentry.blend_time": 0.0})
