@@ -97,7 +97,7 @@ class SimulatedDrive:
 
     def preroll(self, n: int) -> int:
         """Serve the next ``n`` samples as fast as the controller answers (each latched when the last command is on
-        the DAC), then run the sample clock from there; returns how many were served.
+        the DAC); returns how many were served.  :meth:`resume` then starts the sample clock from there.
 
         Simulator only: the plant's time is its sample count, so pacing the first samples by the answer changes no
         number.  It lets the hot path's first calls (cold code and caches: 100-400 us each here, against ~50 us
@@ -111,7 +111,6 @@ class SimulatedDrive:
             sim._t0 = now - (sim.plant.k + 1) * self.period        # the next latch is due now
             sim.tick(now)
             served += 1
-        self.resume()
         return served
 
     def resume(self) -> None:

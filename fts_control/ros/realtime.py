@@ -71,6 +71,8 @@ DEBUG: list | None = [] if os.environ.get("FTS_RT_DEBUG") else None   # (kind, w
 #: the controller's drain of ``iteration_boundary`` / ``active_tool_path`` in the loop (the composed supervisor's
 #: announcements are drained as they are made; this serves other publishers: a CNC's tool path), s
 FROM_NODE_PERIOD = 0.25
+#: the pre-roll serves at most this many samples more while the slow thread is still busy (~3 s)
+PREROLL_MORE = 10000
 #: how often the slow thread looks whether a gated per-sample topic has readers, s
 GATE_PERIOD = 0.1
 #: service calls whose duration is logged (the per-sample cost of the hot path), from the start
@@ -269,24 +271,16 @@ class SlowThread(threading.Thread):
         self.applied: dict[str, Any] = {}
         #: set after the first executor pass (the loop starts the drive then: that pass's Python is not on a sample)
         self.settled = threading.Event()
-        self.in_wait = False                 # inside the executor's wait (wait_idle looks)
+        self.in_wait = False                 # inside the executor's wait (idle() looks)
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on this thread soon (from the hot thread: an append and a trigger)."""
         self._jobs.append(fn)
         self._wake.trigger()
 
-    def wait_idle(self, timeout: float) -> bool:
-        """Block until no job is queued and the thread has sat in its executor wait for 3 looks in a row, 1 ms
-        apart (or ``timeout``: keep it under the controller's watchdog timeout, the clock is paused meanwhile)."""
-        t_end = time.monotonic() + timeout
-        quiet = 0
-        while time.monotonic() < t_end:
-            quiet = quiet + 1 if (not self._jobs and self.in_wait) else 0
-            if quiet >= 3:
-                return True
-            time.sleep(0.001)
-        return False
+    def idle(self) -> bool:
+        """No job queued and the thread in its executor wait (the pre-roll goes on until this holds)."""
+        return not self._jobs and self.in_wait
 
     def stop(self, timeout: float = 5.0) -> None:
         self._stop_flag = True
@@ -341,6 +335,7 @@ class SlowThread(threading.Thread):
             return
         finally:
             self.in_wait = False
+        t0 = time.monotonic()
         try:
             if isinstance(entity, (Timer, GuardCondition)):
                 handler()                 # diagnostics timers read; the wake-up runs no code of its own
@@ -354,6 +349,19 @@ class SlowThread(threading.Thread):
             raise
         except Exception as exc:
             self.errors.record("executor", exc)
+        if DEBUG is not None and time.monotonic() - t0 > 0.002:
+            name = getattr(entity, "topic_name", None) or getattr(entity, "srv_name", None) or type(entity).__name__
+            DEBUG.append(("executor", str(name), t0, time.monotonic() - t0))
+
+
+def _both_threads_cpu(slow: threading.Thread) -> Callable[[], float]:
+    """CPU seconds of the calling (hot) thread plus the slow thread's (its clock from ``pthread_getcpuclockid``)."""
+    try:
+        clk = time.pthread_getcpuclockid(slow.ident)
+        time.clock_gettime(clk)
+    except (OSError, AttributeError, TypeError):
+        return time.thread_time
+    return lambda: time.thread_time() + time.clock_gettime(clk)
 
 
 def _collect_young() -> None:
@@ -436,8 +444,10 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     slow.start()
     slow.settled.wait(5.0)                # its first executor pass (tens of ms of Python) before the first latch
     share = rt_throttle()
-    # the kernel's RT throttle minus a margin for the slow thread's FIFO time on the same CPU
-    governor = DutyGovernor(cfg.spin_time, None if share is None or not applied["fifo"] else share - 0.1)
+    # the kernel's RT throttle (per CPU) minus a margin, against the FIFO time of both threads on the hot CPU: with
+    # the hot thread's alone, the slow one's share beside it took the CPU past the throttle (a 50 ms stop, 2026-12-23)
+    governor = DutyGovernor(cfg.spin_time, None if share is None or not applied["fifo"] else share - 0.1,
+                            cpu_clock=_both_threads_cpu(slow) if hot_cpus else time.thread_time)
     loop_errors = 0
     seen_boundaries = core.boundaries if core is not None else 0
     work = array("d", bytes(8 * WORK_LOG))   # host time of each service call (the per-sample cost), first samples
@@ -446,18 +456,22 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     try:
         with lock:
             drive.start()
-            preroll = getattr(drive, "preroll", None)     # (the simulator's: see SimulatedDrive.preroll)
-            if preroll is not None and cfg.preroll_samples:
-                deadline, ctl._deadline = ctl._deadline, 0.0  # paced by the answers: none is late
-                try:
-                    preroll(cfg.preroll_samples)
-                finally:
-                    ctl._deadline = deadline
+        preroll = getattr(drive, "preroll", None)         # (the simulator's: see SimulatedDrive.preroll)
         if preroll is not None and cfg.preroll_samples:
-            # what the pre-roll queued for the slow thread (the index's jobs, executor events) runs before the clock
-            # does: run while the hot thread serves latches, it held the GIL at each wake-up and every other sample
-            # was skipped (2026-12-23)
-            slow.wait_idle(0.03)
+            # paced by the answers (none is late), sample by sample so that the slow thread runs in between: the
+            # clock starts once it is idle too (what the pre-roll's index queued there, run while the hot thread
+            # served latches, held the GIL at its wake-ups: every other sample skipped, 2026-12-23)
+            deadline, ctl._deadline = ctl._deadline, 0.0
+            try:
+                served = 0
+                while not drive.done and (served < cfg.preroll_samples
+                                          or not slow.idle() and served < cfg.preroll_samples + PREROLL_MORE):
+                    if served >= cfg.preroll_samples:
+                        time.sleep(2e-4)  # (the slow thread, below this one on its CPU, runs only while it sleeps)
+                    with lock:
+                        served += preroll(1)
+            finally:
+                ctl._deadline = deadline
             with lock:
                 drive.resume()
         while not (sup.done or drive.done) and rclpy.ok():
