@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 from . import commissioning, laws, reference
 from .config import (
@@ -90,11 +90,12 @@ class DeferredUpdate:
     (max |u_ILC| / b, V), so that the hot path's commit is an assignment.
     """
 
-    __slots__ = ("ilc", "taken", "inv_b", "result", "authority", "done", "cancelled", "_event")
+    __slots__ = ("ilc", "taken", "inv_b", "prepare", "result", "authority", "done", "cancelled", "_event")
 
-    def __init__(self, ilc: IlcMemory, taken: tuple, inv_b: float) -> None:
+    def __init__(self, ilc: IlcMemory, taken: tuple, inv_b: float, prepare: Callable[[], None] | None = None) -> None:
+        """``prepare``: run first on the worker (the learning filter's redesign: Controller._learning_design)."""
         import threading
-        self.ilc, self.taken, self.inv_b = ilc, taken, inv_b
+        self.ilc, self.taken, self.inv_b, self.prepare = ilc, taken, inv_b, prepare
         self.result: list[float] | None = None
         self.authority = 0.0
         self.done = False
@@ -103,6 +104,8 @@ class DeferredUpdate:
 
     def run(self) -> None:
         try:
+            if self.prepare is not None:
+                self.prepare()
             new = self.ilc.compute(self.taken)
             if new is not None:
                 self.authority = max(map(abs, new)) * self.inv_b
@@ -413,7 +416,7 @@ class Controller:
         self.observer.hold_last(self._u_dac_before)
 
     def _submit_update(self) -> None:
-        job = DeferredUpdate(self.ilc, self.ilc.take_trace(), self.inv_b)
+        job = DeferredUpdate(self.ilc, self.ilc.take_trace(), self.inv_b, self._learning_design())
         self._pending = job
         self.swap_samples = 0
         self.defer(job.run)
@@ -452,16 +455,26 @@ class Controller:
 
         Recomputed when the loop gain k_n + eta_hat/Delta has moved by more than 2 % (~2 ms of numpy).
         """
+        design = self._learning_design()
+        if design is not None:
+            design()
+
+    def _learning_design(self) -> Callable[[], None] | None:
+        """The redesign :meth:`_design_learning` would run now, as a call (None: none needed), the gains read
+        now: a deferred update (:class:`DeferredUpdate`) runs it on the worker before its compute."""
         ilc, law = self.ilc, self.law
         if ilc is None or ilc.law != "model" or not isinstance(law, laws.Smc):
-            return
+            return None
         k = law.k_n + getattr(law, "eta_hat", law.eta) / law.boundary
         if abs(k - self._designed_k) <= 0.02 * k:
-            return
-        a, b, c = loop_matrices(self._model, self.ts, self.observer, SlidingLaw(law.lambda1, law.lambda2, k),
-                                self._plant_delay, self.notch)
-        ilc.set_closed_loop(frequency_response(a, b, c, ilc.frequencies(), self.ts), (a, b, c))
-        self._designed_k = k
+            return None
+        sliding = SlidingLaw(law.lambda1, law.lambda2, k)
+
+        def design() -> None:
+            a, b, c = loop_matrices(self._model, self.ts, self.observer, sliding, self._plant_delay, self.notch)
+            ilc.set_closed_loop(frequency_response(a, b, c, ilc.frequencies(), self.ts), (a, b, c))
+            self._designed_k = k
+        return design
 
     # -- issue 13: the oscillation guard's verdicts ----------------------------------------------
     def _scaled(self, g: Any) -> Any:
@@ -526,7 +539,9 @@ class Controller:
         if allowed and osc_taint:
             self.unlearned_oscillation += 1     # the oscillation's iteration: not learned from (said why)
         self._finish_pending()            # (computed within the revolution: never waits in practice)
-        self._design_learning()           # the learning filter at the loop gain of now (eta_hat moves)
+        if self.defer is None:
+            self._design_learning()       # the learning filter at the loop gain of now (eta_hat moves)
+        # (deferred, the real-time loop: designed on the worker before its update, ~2 ms of numpy off the hot path)
         n_it, n_late = self.it_samples, self.it_late
         self.last_marks = (n_it, n_late)
         self.it_samples = self.it_late = 0

@@ -152,7 +152,7 @@ class ControllerNode(LifecycleNode):
         self.timing_done: dict[int, dict] = {}     # iteration -> figures (realtime_timing.summarize)
         self.timing_chunks: list = []              # every iteration's latencies (s), for the run's percentiles
         self.latched_at: float | None = None       # host time the drive latched the sample (composed)
-        self.command_sink = None                   # composed with the drive: its on_command, called first
+        self.command_sink = None                   # composed with the drive: its on_command(t_ns, u), called first
         self.defer = None                          # composed real-time loop: runs a callable off the hot path
         self._clock_line = ClockLine()
         self._deadline = 1e-4
@@ -389,6 +389,12 @@ class ControllerNode(LifecycleNode):
             msg = decode(raw)
             t_ns = stamps.stamp_ns(msg.header.stamp)
             y = msg.position[0] if len(msg.position) else float("nan")
+        self.on_sample(t_ns, y, info)
+
+    def on_sample(self, t_ns: int, y: float, info: Any = None) -> None:
+        """One encoder sample: stamp (ns), position (m); its command goes out (``command``, and the drive's
+        ``command_sink`` first).  Composed with the drive in the real-time loop it comes by call, as numbers."""
+        src = self.src_enc
         safe = self.safe
         if safe is None:                             # not configured: no output of ours
             return
@@ -625,10 +631,11 @@ class ControllerNode(LifecycleNode):
         return lt
 
     def _publish(self, t_ns: int, yd: float, u: float) -> None:
-        raw = self._cmd.pack(t_ns, (yd, u))
-        if self.command_sink is not None:            # composed with the drive: the DAC gets it first
-            self.command_sink(raw)
-        self.pub_cmd.publish(raw)
+        if self.command_sink is not None:            # composed with the drive: the DAC gets it first, as numbers
+            self.command_sink(t_ns, u)
+        pub = self.pub_cmd
+        if getattr(pub, "open", True):               # (the real-time loop's gate: only while it has a reader)
+            pub.publish(self._cmd.pack(t_ns, (yd, u)))
 
     def _publish_state(self, t_ns: int) -> None:
         st = self.core.state()

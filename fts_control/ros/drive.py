@@ -37,9 +37,11 @@ counted at the DAC), ``~/stop`` and its parameters on the ordinary executor.  Th
 * :meth:`Drive.next_latch` - host ``time.monotonic()`` of the next latch (the loop waits for it);
 * :meth:`Drive.service` - at or after a latch: apply the command (or hold the last one), latch
   the sample(s) whose time has come and deliver each to the sinks (:meth:`Drive.connect`);
-* the sinks: ``on_spindle(msg)`` and ``on_encoder(raw)`` of the controller (and of a composed
-  supervisor, called after the controller's answer), and the ``latched_at`` time of the sample;
-* :meth:`Drive.on_command` - the controller's command bytes (the ``command`` topic's).
+* the sinks: ``on_spindle(msg)`` and ``on_sample(t_ns, values)`` of the controller (and of a composed
+  supervisor, called after the controller's answer), and the ``latched_at`` time of the sample; by call the
+  numbers go, not the topic's bytes (packing and unpacking them cost the loop ~10 us a sample, 2026-12-23);
+  the topics get the bytes while they have a reader;
+* :meth:`Drive.on_command` - the controller's command, ``(t_ns, u)`` (the ``command`` topic's numbers).
 
 :class:`SimulatedDrive` is the simulator node behind this seam (``test/system/test_realtime_cell.py``
 runs the composed cell through it and checks that an outside reader still gets both streams).
@@ -56,11 +58,12 @@ class Drive(Protocol):
     #: host seconds between two latches (sample_time / rate_factor for a slowed simulator)
     period: float
 
-    def connect(self, on_spindle: list[Callable], on_encoder: Callable[[bytes], None],
-                after: list[Callable[[bytes], None]], set_latched: Callable[[float], None]) -> None:
+    def connect(self, on_spindle: list[Callable], on_encoder: Callable[[int, tuple], None],
+                after: list[Callable[[int, tuple], None]], set_latched: Callable[[float], None]) -> None:
         """Deliver every latched sample: ``set_latched(t)`` (host time of the latch), the spindle message to
-        each of ``on_spindle`` when one is due, the encoder bytes to ``on_encoder`` (the controller: its
-        command comes back through :meth:`on_command` within the call), then to each of ``after``."""
+        each of ``on_spindle`` when one is due, the encoder sample ``(stamp ns, values)`` to ``on_encoder``
+        (the controller's ``on_sample``: its command comes back through :meth:`on_command` within the call),
+        then to each of ``after``.  ``values`` are the ``encoder`` message's numbers (position, then effort)."""
 
     def start(self) -> None:
         """Start the sample clock: the first sample is latched now."""
@@ -71,8 +74,8 @@ class Drive(Protocol):
     def service(self, now: float) -> None:
         """Latch and deliver every sample whose time has come by ``now`` (the command on the DAC first)."""
 
-    def on_command(self, raw: bytes) -> None:
-        """The controller's command (``command`` JointState bytes) for the sample its stamp names."""
+    def on_command(self, t_ns: int, u: float) -> None:
+        """The controller's command: ``u`` volts for the sample stamped ``t_ns`` (the ``command`` topic's numbers)."""
 
     @property
     def done(self) -> bool:
@@ -127,8 +130,8 @@ class SimulatedDrive:
     def service(self, now: float) -> None:
         self.sim.tick(now)
 
-    def on_command(self, raw: bytes) -> None:
-        self.sim.on_command(raw)
+    def on_command(self, t_ns: int, u: float) -> None:
+        self.sim.on_command_value(t_ns, u)
 
     @property
     def done(self) -> bool:

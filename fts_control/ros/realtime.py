@@ -395,7 +395,9 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
 
     def set_latched(t: float) -> None:
         ctl.latched_at = t
-    drive.connect([ctl.spindle.on_message, sup.on_spindle], ctl.on_encoder, [sup.on_encoder], set_latched)
+    def ctl_sample(t_ns: int, values: tuple) -> None:
+        ctl.on_sample(t_ns, values[0])
+    drive.connect([ctl.spindle.on_message, sup.on_spindle], ctl_sample, [sup.on_sample], set_latched)
     ctl.command_sink = drive.on_command
     ctl._deadline = drive.period          # composed: the command must be at the drive before its next latch
     hot_cpus = hot_cpu(cfg)

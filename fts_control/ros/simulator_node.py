@@ -167,6 +167,10 @@ class SimulatorNode(Node):
             t_ns, u = stamps.stamp_ns(msg.header.stamp), msg.effort[0]
         else:
             t_ns, u = got[0], got[1][1]
+        self.on_command_value(t_ns, u)
+
+    def on_command_value(self, t_ns: int, u: float) -> None:
+        """The command for the sample stamped ``t_ns``: ``u`` volts (composed in the real-time loop: by call)."""
         k = t_ns // self.ts_ns
         if self.stopped:
             return
@@ -477,15 +481,17 @@ class SimulatorNode(Node):
             for sink in on_spindle:
                 sink(m)
         u = self._u_on_dac
-        raw = self._enc_bytes = self._enc.pack(t_ns, (plant.measure(), plant.x[plant.out_index], u, u))
+        values = (plant.measure(), plant.x[plant.out_index], u, u)
         if control:
-            on_encoder(raw)                  # -> controller -> on_command: the deadline's part ends here
+            on_encoder(t_ns, values)         # -> controller -> on_command: the deadline's part ends here
         if phase:
             self.pub_spindle.publish(self._spd)
-        self.pub_enc.publish(raw)
+        pub = self.pub_enc
+        if getattr(pub, "open", True):       # the bytes only for a reader (the gate: see realtime.GatedPublisher)
+            pub.publish(self._enc.pack(t_ns, values))
         self._sent_at = time.monotonic()
         for sink in after:
-            sink(raw)
+            sink(t_ns, values)
         if k % self.clock_div == 0:
             stamps.set_stamp(self._clk.clock, t_ns)
             self.pub_clock.publish(self._clk)

@@ -197,6 +197,13 @@ class SupervisorNode(Node):
             t_ns, pos = stamps.stamp_ns(msg.header.stamp), tuple(msg.position)
             if not pos:
                 return
+        self.on_sample(t_ns, pos)
+
+    def on_sample(self, t_ns: int, pos: tuple) -> None:
+        """One encoder sample: stamp (ns) and positions (fts_z, and fts_z_true when simulated), m.  Composed with
+        the drive in the real-time loop the numbers come by call (the topic's bytes are not made for it)."""
+        if self.finished:
+            return
         verdict = self.enc_stamps.check(t_ns)
         if verdict == StampFilter.REJECTED:
             self.duplicates += 1             # a copy, an old sample or one stamped off the stream (by reason)
