@@ -83,6 +83,12 @@ class ControllerState(NamedTuple):
     ilc_iterations: int     # learning updates in the learned signal (0 without ILC)
 
 
+def _carries_inverse(law: Any) -> bool:
+    """The law's output carries the model's inverse on the path (SMC/ASMC's u_eq, the PID's feed-forward when on):
+    the oscillation guard takes it out to watch the feedback's part only."""
+    return not isinstance(law, laws.Pid) or bool(law.feedforward)
+
+
 class DeferredUpdate:
     """An ILC update taken at an index and computed off the hot path (issue 12); swapped in at a later sample.
 
@@ -187,8 +193,7 @@ class Controller:
         self._osc_taint = False
         self._notch_width = float(p["notch.width"])
         self._base_gains = self.law.gains            # the configured (live) gains, before gain_scale
-        # the law's output carries the model's inverse on the path (SMC/ASMC's u_eq, the PID's feed-forward)
-        self._osc_ff = not isinstance(self.law, laws.Pid) or self.law.feedforward
+        self._osc_ff = _carries_inverse(self.law)
         self.reset_state()
 
     @property
@@ -338,7 +343,7 @@ class Controller:
         self.output.configure(OutputLimits.from_params(p))      # checks the range: raises before any change
         self._base_gains = law_gains
         self.law.set_gains(self._scaled(law_gains))          # what the oscillation guard lowered stays lowered
-        self._osc_ff = not isinstance(self.law, laws.Pid) or self.law.feedforward
+        self._osc_ff = _carries_inverse(self.law)
         if self.ilc is not None:
             self.ilc.set_gains(ilc_gains)
             self._designed_k = math.nan

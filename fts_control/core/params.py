@@ -286,7 +286,7 @@ SPECS: tuple[Spec, ...] = (
        "long, s; 0 = off (the limiter then holds state the law does not know: issue 9's limit cycle)",
        0.0, 0.1, node="controller"),
     # --- real time (issue 12): the free-running loop, per-sample marks, timing --------------------------
-    _s("safety.short_gap", 2, "a stamp gap of at most this many samples (a free-running drive that skipped the "
+    _s("safety.short_gap", 5, "a stamp gap of at most this many samples (a free-running drive that skipped the "
        "sample(s) it latched while the controller was late) is coasted through: the law goes on, the samples are "
        "marked like late commands (ilc.max_bad_fraction); a longer gap re-enters the law and pauses learning for "
        "the iteration. Re-entering at every 1-2 sample skip grew into a following-error fault (README Real time); "
@@ -295,9 +295,12 @@ SPECS: tuple[Spec, ...] = (
        "latched (its stamp) misses the drive's next latch: marked late, per sample, s (one sample period); "
        "0 = no marks (a cell whose pace is not its stamps': lockstep with the wall-clock watchdog)",
        0.0, 1.0, node="controller"),
-    _s("ilc.max_bad_fraction", 0.002, "an iteration in which more than this fraction of the samples had a late "
-       "command (the controller's own measure) is not learned from (counted, WARN); below it the late samples' "
-       "errors are left out of the trace (interpolated)", 0.0, 1.0, node="controller"),
+    _s("ilc.max_bad_fraction", 0.02, "an iteration in which more than this fraction of the samples had a late "
+       "command (the controller's own measure) or were skipped (safety.short_gap) is not learned from (counted, "
+       "WARN); below it those samples' errors are left out of the trace (interpolated). Offline, nominal, "
+       "ILC-ASMC at iteration 10 with commands held at random: 1 % -> 3.6 nm, 1.5 % -> 4.0 nm (2.26 with none; "
+       "146 when not learned from); it was 0.002, under which the free-running cell here never learned",
+       0.0, 1.0, node="controller"),
     _s("ilc.bad_window", 5, "errors of this many samples after a late command are not learned from (the plant "
        "was driven by the held command; the closed loop settles in ~0.5 ms)", 0, 1000, node="controller"),
     _s("realtime.warn_late_fraction", 0.001, "the controller's /diagnostics say WARN when an iteration had more "

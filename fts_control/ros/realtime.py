@@ -13,7 +13,9 @@ One **hot thread** does only the per-sample path, paced by the drive's sample cl
    to the drive by a call (:meth:`SimulatorNode.connect_local`, ``ControllerNode.command_sink``):
    the deadline's part ends there;
 3. then the topics are published (``encoder``, ``spindle``, ``command``, ``controller_state``,
-   ``clock``) and the composed supervisor takes the sample (its per-sample sums only).
+   ``clock``, each while it has a reader) and the composed supervisor takes the sample (its per-sample
+   sums only; on the slow thread instead, in batches, it cost the loop more than it saved: the slow
+   thread then held the GIL at the hot thread's wake-ups, latency p50 31 -> 47-53 us, 2026-12-23).
 
 **Measured** (``python -m fts_control.bench_realtime``; README "Real time"): through DDS, even in
 one process, one publish to a subscribed reader and its take cost the loop several times the
@@ -36,7 +38,8 @@ each sample; timers and guard conditions (read-only diagnostics, the jobs) run w
 On the OS side (each refused with a log line, the loop runs anyway): the hot thread ``SCHED_FIFO``
 at ``realtime.priority`` (the slow thread ``SCHED_FIFO`` 10 below it: a slow thread preempted by
 other processes while it holds the GIL would stall the hot one), CPU affinity ``realtime.cpu`` (the
-slow thread on the other CPUs), ``mlockall``; the garbage collector is frozen after start-up and
+slow thread on the same CPU, below the hot one: :func:`hot_cpu`), ``mlockall``; the garbage collector is
+frozen after start-up and
 disabled in the loop; ``sys.setswitchinterval`` is lowered so the hot thread gets the GIL back
 within :data:`SWITCH_INTERVAL` of its wake-up.
 """
