@@ -102,11 +102,7 @@ class DelayPredictor:
         if self.delay:
             self._sent[-1] = u_held
         else:
-            x0, x1, x2 = self._post
-            phi, g = self._phi, self._gam
-            self.x = [phi[0][0] * x0 + phi[0][1] * x1 + phi[0][2] * x2 + g[0] * u_held,
-                      phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u_held,
-                      x2]
+            self._prior_from_post(u_held)
 
     def commit(self, u: float) -> None:
         """Record the command sent at sample k (it acts from k + delay); advance the prior."""
@@ -115,11 +111,15 @@ class DelayPredictor:
             self.x = list(self._next)
             self._sent.popleft()
         else:
-            x0, x1, x2 = self._post
-            phi, g = self._phi, self._gam
-            self.x = [phi[0][0] * x0 + phi[0][1] * x1 + phi[0][2] * x2 + g[0] * u,
-                      phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u,
-                      x2]
+            self._prior_from_post(u)
+
+    def _prior_from_post(self, u: float) -> None:
+        """Delay 0: the prior x_{k+1|k} from the posterior with ``u`` acting over [t_k, t_k+1)."""
+        x0, x1, x2 = self._post
+        phi, g = self._phi, self._gam
+        self.x = [phi[0][0] * x0 + phi[0][1] * x1 + phi[0][2] * x2 + g[0] * u,
+                  phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u,
+                  x2]
 
     def coast(self, n: int, u: float) -> None:
         """n samples without a measurement while the DAC held ``u``: advance the prior open-loop.
