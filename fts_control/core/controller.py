@@ -642,6 +642,8 @@ class Controller:
                 self._skip_record -= 1
             elif self._pending is None:
                 ilc.record(j, e)
+            else:                         # played with the signal about to be replaced: carried over by the model
+                ilc.record_before_swap(j, e)
         blend.advance()
         self._u_dac_before, self.u = self.u, u
         self.observer.commit(u)

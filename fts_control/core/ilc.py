@@ -343,10 +343,17 @@ class IlcMemory:
         self._trace[j] = e
         self._seen[j] = True
 
+    def record_before_swap(self, j: int, e: float) -> None:
+        """An error played with the signal a deferred update is about to replace (the real-time loop's first
+        samples after an index): kept apart, :meth:`compute` carries it over to the new signal by the model."""
+        self._trace[j] = e
+        self._pre[j] = 1
+
     def clear_trace(self) -> None:
         self._gen = getattr(self, "_gen", 0) + 1   # the trace's generation: which switch it follows
         self._trace = [0.0] * self.n
         self._seen = [False] * self.n
+        self._pre = bytearray(self.n)             # bins recorded before a deferred swap (not object slots: no GC)
 
     # -- at the iteration boundary ---------------------------------------------
     def trace(self) -> tuple[np.ndarray, np.ndarray]:
@@ -393,12 +400,13 @@ class IlcMemory:
         return self.commit(self.compute(self.take_trace()))
 
     # -- the update split (issue 12): take at the index, compute on a worker, commit at a sample ---
-    def take_trace(self) -> tuple[list[float], list[bool], list[float]]:
-        """Hand over the iteration's trace and the signal it was played with; the memory starts a fresh trace.
+    def take_trace(self) -> tuple[list[float], list[bool], list[float], bytearray]:
+        """Hand over the iteration's trace, the signal it was played with and the bins recorded before a deferred
+        swap; the memory starts a fresh trace.
 
         Cheap (no copy of the values: the lists change hands), so it runs at the index on the hot path.
         """
-        taken = (self._trace, self._seen, self.u)
+        taken = (self._trace, self._seen, self.u, self._pre)
         self._gen_taken = self._gen
         self.clear_trace()
         return taken
@@ -408,13 +416,31 @@ class IlcMemory:
 
         Changes nothing, so it may run on another thread while the samples go on playing ``u``.
         """
-        trace, seen_list, u = taken
+        trace, seen_list, u = taken[:3]
         e, seen = np.array(trace), np.array(seen_list, dtype=bool)
+        pre = np.frombuffer(taken[3], dtype=np.uint8).astype(bool) & ~seen if len(taken) > 3 else None
+        sw = self._switch
+        switched = sw is not None and sw[1] == self._gen_taken
+        if pre is not None and pre.any():
+            if not switched:
+                seen = seen | pre             # the swap never came (refused, failed): played with u after all
+            elif self._closed_loop is not None and self._lfilter is not None:
+                # played with the replaced signal: the error u would have left there is e + T (u - u_old), the
+                # periodic response of the loop to the change (a swap 600 samples after the index, not carried
+                # over: a floor of 10 nm against 2.1, offline; these bins never learned)
+                du = np.asarray(u) - np.asarray(sw[0])
+                carried = np.fft.irfft(self._closed_loop * np.fft.rfft(du), self.n)
+                start = int(np.argmax(seen)) if seen.any() else 0    # the swap: the first bin after it
+                e = e.copy()
+                e[pre] += carried[pre]
+                if self._transient is not None:
+                    e = e - self._switch_transient(du, start)
+                seen = seen | pre
+                switched = False              # (its transient is out)
         n_seen = int(seen.sum())
         if n_seen < self.n // 2 or not np.all(np.isfinite(e[seen])):
             return None
-        sw = self._switch
-        if sw is not None and sw[1] == self._gen_taken and self._transient is not None and self._lfilter is not None:
+        if switched and self._transient is not None and self._lfilter is not None:
             start = 0 if seen[0] else int(np.argmax(seen))     # inline: the index; deferred: the swap
             e = e - self._switch_transient(np.asarray(u) - np.asarray(sw[0]), start)
         if n_seen < self.n:

@@ -62,6 +62,7 @@ from rclpy.timer import Timer
 
 from ..core.config import RealtimeConfig
 from .drive import SimulatedDrive
+from .lean_executor import give_back, take_over
 from .realtime_timing import percentiles_of, summarize
 
 #: GIL switch interval in the loop, s: the longest the hot thread waits for the slow thread to let go
@@ -275,6 +276,9 @@ class SlowThread(threading.Thread):
         #: set after the first executor pass (the loop starts the drive then: that pass's Python is not on a sample)
         self.settled = threading.Event()
         self.in_wait = False                 # inside the executor's wait (idle() looks)
+        #: entities whose callbacks touch nothing of the hot path: run without the cell lock (a callback under it
+        #: holds the hot thread at its next latch for the callback's length)
+        self.unlocked: set = set()
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on this thread soon (from the hot thread: an append and a trigger)."""
@@ -340,7 +344,7 @@ class SlowThread(threading.Thread):
             self.in_wait = False
         t0 = time.monotonic()
         try:
-            if isinstance(entity, (Timer, GuardCondition)):
+            if isinstance(entity, (Timer, GuardCondition)) or entity in self.unlocked:
                 handler()                 # diagnostics timers read; the wake-up runs no code of its own
             else:
                 with self.lock:           # services, parameters, subscriptions change state: between samples
@@ -404,6 +408,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     ctl.command_sink = drive.on_command
     ctl._deadline = drive.period          # composed: the command must be at the drive before its next latch
     hot_cpus = hot_cpu(cfg)
+    stock, executor = executor, take_over(executor, log)    # its wait pass: little Python (lean_executor.py)
     # the slow thread on the hot thread's CPU, below it: it runs only while the hot one sleeps (see hot_cpu)
     slow = SlowThread(executor, lock, errors, ctl, priority=max(cfg.priority - 10, 1) if cfg.priority else 0,
                       cpus=hot_cpus, log=log)
@@ -415,6 +420,9 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             gate.refresh()
             setattr(node, attr, gate)
             slow.gates.append(gate)
+    # the supervisor's reading of the controller's /diagnostics (skipped boundaries, timing) is slow-thread state
+    # only; under the lock each message held the hot thread 0.4-0.6 ms: 4-5 latches missed (2026-12-23)
+    slow.unlocked.add(sup.sub_diag)
     ctl.defer = slow.submit
     sup.acks = False                      # no credit to give a free-running drive (a publish here: ~170 us)
 
@@ -511,6 +519,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
         ordinary_scheduling()
         sys.setswitchinterval(old_si)
         slow.stop()
+        give_back(executor, stock)
         if sup.timing_source(sup._printed) is None:
             ctl.finish_timing()           # the last row's iteration, which the controller had not closed
         sup.flush_timing()                # rows printed before the slow thread summarized their timing

@@ -99,10 +99,38 @@ def test_deferred_update_equals_the_inline_update_of_the_same_trace_and_swaps_in
     assert ci.learned == 1 and cd.learned == 0 and cd.update_pending and len(jobs) == 1
     _samples(deferred, hd, 7)            # the worker is busy: the old signal plays, nothing is recorded
     assert cd.swap_samples == 1 + 7 and not any(cd.ilc._seen)       # the index sample and 7 more
+    assert 0 < sum(cd.ilc._pre) <= 8     # kept apart, to be carried over to the new signal
     jobs.pop()()                         # the worker is done
     _samples(deferred, hd, 1)
     assert not cd.update_pending and cd.learned == 1 and cd.swap_samples_max == 8
     assert cd.ilc.u == ci.ilc.u          # the same numbers as the inline update at the index
+
+
+def _rms_by_iteration(swap_after: int | None, iterations: int) -> list[float]:
+    """True e_rms (nm) per iteration, the update inline (None) or swapped in ``swap_after`` samples after its index."""
+    p = P.load("nominal")
+    loop = ClosedLoop(p)
+    jobs: list = []
+    if swap_after is not None:
+        loop.controller.defer = lambda fn: jobs.append([fn, 0])
+
+    def hook(s, c) -> None:
+        for job in jobs:
+            job[1] += 1
+            if job[1] >= swap_after:
+                job[0]()
+        jobs[:] = [j for j in jobs if j[1] < swap_after]
+    return [r.true.e_rms_nm for r in loop.run(iterations, hook)]
+
+
+def test_a_swap_late_in_the_revolution_carries_the_samples_before_it_over_and_keeps_the_floor():
+    """The real-time loop's worker swaps an update in ~600 samples after its index.  Those samples were played
+    with the replaced signal; left out of the next trace, they never learned: a floor of 10 nm at iteration 8
+    against 2.1 inline.  Carried over by the model (e + T du), the floor is the inline one."""
+    inline = _rms_by_iteration(None, 8)
+    late = _rms_by_iteration(600, 8)
+    assert late[0] == inline[0]                      # iteration 1: nothing learned yet, the same numbers
+    assert late[-1] < 1.3 * inline[-1] and late[-1] < 3.0, (late, inline)
 
 
 def test_a_pending_update_is_dropped_by_a_reset_of_learning():
