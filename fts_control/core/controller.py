@@ -34,6 +34,7 @@ record.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
@@ -114,7 +115,8 @@ class DeferredUpdate:
                 self.prepare()
             new = self.ilc.compute(self.taken)
             if new is not None:
-                self.authority = max(map(abs, new)) * self.inv_b
+                peak = getattr(new, "peak", None)   # (a pass over the list in C held the GIL ~0.2-0.5 ms)
+                self.authority = (max(map(abs, new)) if peak is None else peak) * self.inv_b
             self.result = new
         finally:
             self.done = True
@@ -480,6 +482,27 @@ class Controller:
             ilc.set_closed_loop(frequency_response(a, b, c, ilc.frequencies(), self.ts), (a, b, c))
             self._designed_k = k
         return design
+
+    def warm_up(self) -> None:
+        """Run the worker's update once on a copy of the learning, before a real-time loop starts its clock.
+
+        The first update pays numpy's first calls (FFT plans for one iteration's length, the batched solves of
+        the learning filter's design): 20 ms on the worker, against 1.4 ms later.  That was beside the hot
+        thread in the loop's first learned iteration (2026-12-23).  Changes nothing here: the copy is dropped.
+        """
+        ilc, law = self.ilc, self.law
+        if ilc is None:
+            return
+        twin = copy.deepcopy(ilc)
+        if ilc.law == "model" and isinstance(law, laws.Smc):
+            k = law.k_n + getattr(law, "eta_hat", law.eta) / law.boundary
+            a, b, c = loop_matrices(self._model, self.ts, self.observer, SlidingLaw(law.lambda1, law.lambda2, k),
+                                    self._plant_delay, self.notch)
+            twin.set_closed_loop(frequency_response(a, b, c, twin.frequencies(), self.ts), (a, b, c))
+        for j in range(twin.n):
+            twin.record(j, 0.0)
+        twin.commit(twin.compute(twin.take_trace()))
+        twin.transition_input(0)
 
     # -- issue 13: the oscillation guard's verdicts ----------------------------------------------
     def _scaled(self, g: Any) -> Any:

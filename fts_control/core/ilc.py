@@ -42,6 +42,7 @@ toward zero, so a wrong estimate only leaves the learning as the model alone wou
 from __future__ import annotations
 
 import math
+from array import array
 
 import numpy as np
 
@@ -56,6 +57,8 @@ TRANSITION_RHO = 1e-3
 #: a run of unrecorded bins longer than this (the start-up transient, controller.START_SKIP) is not bridged by the
 #: interpolation at full weight (see gap_weights)
 GAP_BINS = 10
+#: values per C call where a worker beside the real-time loop's hot thread converts a signal (see to_signal)
+GIL_CHUNK = 1000
 #: ilc.phase_adapt: the bands (Hz, octaves over the Q band) in which the phase of T is measured and corrected
 ADAPT_EDGES = (1.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
 #: an update's change of the error is evidence in a band only where the model, scaled and turned, explains it:
@@ -111,6 +114,10 @@ class LearnedSignal(list):
     evidence: tuple[np.ndarray, np.ndarray] | None = None
     #: ilc.phase_adapt: the per-band sums sum conj(T dU) dE including this update's evidence
     adapt: np.ndarray | None = None
+    #: the same values as numpy (read-only; :func:`to_signal`): the worker reads the signal without converting it
+    array: np.ndarray | None = None
+    #: max |value| (m/s^2): the authority check without a pass over the list
+    peak: float | None = None
 
 
 def band_phase(acc: np.ndarray) -> np.ndarray:
@@ -151,6 +158,33 @@ def apply_q(signal: np.ndarray, weights: np.ndarray | None) -> np.ndarray:
     if weights is None:
         return signal
     return np.fft.irfft(np.fft.rfft(signal) * weights, n=signal.shape[0])
+
+
+def _flags(flags) -> np.ndarray:
+    """Per-bin flags (a bytearray of the trace, or any sequence of truth values) as a bool array."""
+    if isinstance(flags, (bytes, bytearray)):
+        return np.frombuffer(flags, dtype=np.uint8).astype(bool)
+    return np.array(flags, dtype=bool)
+
+
+def as_array(u) -> np.ndarray:
+    """A learned signal as numpy: the array a :class:`LearnedSignal` carries, else converted."""
+    a = getattr(u, "array", None)
+    return a if a is not None else np.asarray(u, dtype=float)
+
+
+def to_signal(values: np.ndarray) -> LearnedSignal:
+    """``values`` (numpy, per bin) as the list the hot path plays, carrying the array (read-only).
+
+    Converted in chunks: one ``tolist()`` of 5 000 values holds the GIL ~0.1 ms, as long again as the hot
+    thread of the real-time loop has for its wake-up; a worker beside it may hold it ~25 us at a time."""
+    out = LearnedSignal()
+    for i in range(0, values.shape[0], GIL_CHUNK):
+        out.extend(values[i:i + GIL_CHUNK].tolist())
+    arr = np.array(values, dtype=float)
+    arr.flags.writeable = False
+    out.array = arr
+    return out
 
 
 class IlcMemory:
@@ -341,7 +375,7 @@ class IlcMemory:
 
     def record(self, j: int, e: float) -> None:
         self._trace[j] = e
-        self._seen[j] = True
+        self._seen[j] = 1
 
     def record_before_swap(self, j: int, e: float) -> None:
         """An error played with the signal a deferred update is about to replace (the real-time loop's first
@@ -351,9 +385,11 @@ class IlcMemory:
 
     def clear_trace(self) -> None:
         self._gen = getattr(self, "_gen", 0) + 1   # the trace's generation: which switch it follows
-        self._trace = [0.0] * self.n
-        self._seen = [False] * self.n
-        self._pre = bytearray(self.n)             # bins recorded before a deferred swap (not object slots: no GC)
+        # typed buffers, not lists of objects: numpy reads them without a conversion (a 5 000-float list: ~0.1-0.25
+        # ms holding the GIL), and the garbage collector has no 5 000 slots to visit at the index
+        self._trace = array("d", bytes(8 * self.n))
+        self._seen = bytearray(self.n)            # 1: recorded in this iteration
+        self._pre = bytearray(self.n)             # 1: recorded before a deferred swap
 
     # -- at the iteration boundary ---------------------------------------------
     def trace(self) -> tuple[np.ndarray, np.ndarray]:
@@ -400,7 +436,7 @@ class IlcMemory:
         return self.commit(self.compute(self.take_trace()))
 
     # -- the update split (issue 12): take at the index, compute on a worker, commit at a sample ---
-    def take_trace(self) -> tuple[list[float], list[bool], list[float], bytearray]:
+    def take_trace(self) -> tuple[array, bytearray, list[float], bytearray]:
         """Hand over the iteration's trace, the signal it was played with and the bins recorded before a deferred
         swap; the memory starts a fresh trace.
 
@@ -411,14 +447,15 @@ class IlcMemory:
         self.clear_trace()
         return taken
 
-    def compute(self, taken: tuple[list[float], list[bool], list[float]]) -> list[float] | None:
+    def compute(self, taken: tuple) -> list[float] | None:
         """Pure: the next learned signal (eq. 26 + Q + lead) from a :meth:`take_trace`, or None if unusable.
 
         Changes nothing, so it may run on another thread while the samples go on playing ``u``.
         """
         trace, seen_list, u = taken[:3]
-        e, seen = np.array(trace), np.array(seen_list, dtype=bool)
-        pre = np.frombuffer(taken[3], dtype=np.uint8).astype(bool) & ~seen if len(taken) > 3 else None
+        e, seen = np.array(trace, dtype=float), _flags(seen_list)
+        pre = _flags(taken[3]) & ~seen if len(taken) > 3 else None
+        u_arr = as_array(u)
         sw = self._switch
         switched = sw is not None and sw[1] == self._gen_taken
         if pre is not None and pre.any():
@@ -428,7 +465,7 @@ class IlcMemory:
                 # played with the replaced signal: the error u would have left there is e + T (u - u_old), the
                 # periodic response of the loop to the change (a swap 600 samples after the index, not carried
                 # over: a floor of 10 nm against 2.1, offline; these bins never learned)
-                du = np.asarray(u) - np.asarray(sw[0])
+                du = u_arr - as_array(sw[0])
                 carried = np.fft.irfft(self._closed_loop * np.fft.rfft(du), self.n)
                 start = int(np.argmax(seen)) if seen.any() else 0    # the swap: the first bin after it
                 e = e.copy()
@@ -442,24 +479,28 @@ class IlcMemory:
             return None
         if switched and self._transient is not None and self._lfilter is not None:
             start = 0 if seen[0] else int(np.argmax(seen))     # inline: the index; deferred: the swap
-            e = e - self._switch_transient(np.asarray(u) - np.asarray(sw[0]), start)
+            e = e - self._switch_transient(u_arr - as_array(sw[0]), start)
         if n_seen < self.n:
             idx = np.flatnonzero(seen)
-            e = np.interp(np.arange(self.n), idx, e[idx], period=self.n)
+            gaps = np.flatnonzero(~seen)
+            # at the gaps only: at a recorded bin the periodic interpolation is the recorded value itself
+            e = e.copy()
+            e[gaps] = np.interp(gaps, idx, e[idx], period=self.n)
             if self._lfilter is not None:
                 e = e * gap_weights(seen)
         adapting = self.phase_adapt and self._lfilter is not None and self._closed_loop is not None
         big_e = np.fft.rfft(e) if adapting else None
         acc = self._accumulate(big_e) if adapting else None
         corr = phase_correction(self.frequencies(), acc) if adapting else None
-        new = apply_q(np.asarray(u) + self.learning_increment(e, corr), self._q)
+        new = apply_q(u_arr + self.learning_increment(e, corr), self._q)
         if not np.all(np.isfinite(new)):
             return None
-        out = LearnedSignal(new.tolist())
+        out = to_signal(new)
+        out.peak = float(np.max(np.abs(new)))
         if self._lfilter is not None:
-            out.transition = new - np.asarray(u) if self._transition_gain is not None else None
+            out.transition = new - u_arr if self._transition_gain is not None else None
         if adapting:
-            out.evidence = (self._closed_loop * np.fft.rfft(new - np.asarray(u)), big_e)
+            out.evidence = (self._closed_loop * np.fft.rfft(new - u_arr), big_e)
             out.adapt = acc
         return out
 
@@ -537,5 +578,5 @@ class IlcMemory:
         self._switch = None
         self._drop_transition()
         self._evidence = None                 # the rig's phase stays; the next change starts from this signal
-        self.u = u.tolist()
+        self.u = to_signal(u)
         self.iterations = int(iterations)

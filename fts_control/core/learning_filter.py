@@ -42,6 +42,9 @@ class PidLaw(NamedTuple):
     ki: float
     kd: float
 
+#: frequencies per batched solve in :func:`frequency_response` (~0.1 ms of GIL each)
+SOLVE_CHUNK = 128
+
 
 def loop_matrices(model: SecondOrderModel, ts: float, observer: DelayPredictor, law: SlidingLaw | PidLaw,
                   delay_plant: int, notch: NotchChain | None = None,
@@ -141,9 +144,15 @@ def frequency_response(amat: np.ndarray, bvec: np.ndarray, cvec: np.ndarray, fre
     f = np.asarray(freq_hz, dtype=float)
     z = np.exp(2j * np.pi * f * ts)
     n = amat.shape[0]
-    m = z[:, None, None] * np.eye(n)[None, :, :] - amat[None, :, :]
-    x = np.linalg.solve(m, np.broadcast_to(bvec.astype(complex), (f.size, n))[..., None])[..., 0]
-    return x @ cvec
+    out = np.empty(f.size, dtype=complex)
+    # in chunks: one batched solve over the 2 501 bins of an iteration held the GIL 1.5 ms in one call (the
+    # real-time loop's worker beside the hot thread: 15 latches missed); each system is solved alone either way
+    for i in range(0, f.size, SOLVE_CHUNK):
+        zc = z[i:i + SOLVE_CHUNK]
+        m = zc[:, None, None] * np.eye(n)[None, :, :] - amat[None, :, :]
+        x = np.linalg.solve(m, np.broadcast_to(bvec.astype(complex), (zc.size, n))[..., None])[..., 0]
+        out[i:i + zc.size] = x @ cvec
+    return out
 
 
 def spectral_radius(amat: np.ndarray) -> float:

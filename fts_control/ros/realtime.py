@@ -276,9 +276,6 @@ class SlowThread(threading.Thread):
         #: set after the first executor pass (the loop starts the drive then: that pass's Python is not on a sample)
         self.settled = threading.Event()
         self.in_wait = False                 # inside the executor's wait (idle() looks)
-        #: entities whose callbacks touch nothing of the hot path: run without the cell lock (a callback under it
-        #: holds the hot thread at its next latch for the callback's length)
-        self.unlocked: set = set()
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on this thread soon (from the hot thread: an append and a trigger)."""
@@ -344,7 +341,7 @@ class SlowThread(threading.Thread):
             self.in_wait = False
         t0 = time.monotonic()
         try:
-            if isinstance(entity, (Timer, GuardCondition)) or entity in self.unlocked:
+            if isinstance(entity, (Timer, GuardCondition)):
                 handler()                 # diagnostics timers read; the wake-up runs no code of its own
             else:
                 with self.lock:           # services, parameters, subscriptions change state: between samples
@@ -379,6 +376,8 @@ def _warm_up(ctl, sup) -> None:
     """First calls of what the index runs (numpy's percentile, the status messages, the collector): their
     one-off costs (lazy imports, caches) would otherwise fall on the first index, tens of ms here."""
     summarize(0, array("d", [1e-5] * 64), 64, 0, 0)
+    if ctl.core is not None:
+        ctl.core.warm_up()                # the ILC update's first numpy calls (a copy: nothing changes)
     ctl.status()
     sup.status()
     gc.collect(1)
@@ -420,9 +419,10 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             gate.refresh()
             setattr(node, attr, gate)
             slow.gates.append(gate)
-    # the supervisor's reading of the controller's /diagnostics (skipped boundaries, timing) is slow-thread state
-    # only; under the lock each message held the hot thread 0.4-0.6 ms: 4-5 latches missed (2026-12-23)
-    slow.unlocked.add(sup.sub_diag)
+    # the supervisor reads the controller (skipped boundaries, timing) by call: each /diagnostics message taken and
+    # made Python held the GIL ~0.5 ms (under the cell lock: 4-5 latches missed each, 2026-12-23); the topic stays
+    sup.controller_source = lambda: (ctl.skipped_boundaries, ctl.last_skip)
+    sup.destroy_subscription(sup.sub_diag)
     ctl.defer = slow.submit
     sup.acks = False                      # no credit to give a free-running drive (a publish here: ~170 us)
 

@@ -67,6 +67,8 @@ class SupervisorNode(Node):
         # composed, ``timing_source(n)`` gives it; otherwise it comes on the controller's /diagnostics
         self.timing_columns = timing_columns
         self.timing_source: Any = None
+        #: composed real time: () -> (skipped boundaries, last skip) of the controller, read at each index
+        self.controller_source: Any = None
         self.timing: dict[int, dict] = {}
         self.defer: Any = None        # composed real-time loop: the end of an iteration runs off the hot path
         self._printed = 0
@@ -311,6 +313,8 @@ class SupervisorNode(Node):
                 self.timing[n] = t
             line += ("" if mt else f" {'':>10} {'':>10}") + format_timing(t)
         self._printed = n
+        if self.controller_source is not None:
+            self.read_controller(*self.controller_source())
         notes = self._iteration_notes(n)
         if self.print_table:
             print(line, flush=True)     # the table is the console's one line per iteration
@@ -355,10 +359,18 @@ class SupervisorNode(Node):
                 skipped = int(values.get("skipped_boundaries", "0"))
             except ValueError:
                 continue
-            if skipped > self.controller_skipped:
-                self._notes.append(f"controller: {skipped - self.controller_skipped} boundaries did not learn "
-                                   f"(last: {values.get('last_skip', '?')})")
-                self.controller_skipped = skipped
+            self._note_skipped(skipped, values.get("last_skip", "?"))
+
+    def _note_skipped(self, skipped: int, last: str) -> None:
+        if skipped > self.controller_skipped:
+            self._notes.append(f"controller: {skipped - self.controller_skipped} boundaries did not learn "
+                               f"(last: {last})")
+            self.controller_skipped = skipped
+
+    def read_controller(self, skipped: int, last: str) -> None:
+        """Composed in the real-time loop: the controller's skipped boundaries by call, not from its /diagnostics
+        (each of those messages, taken and made Python, held the GIL ~0.5 ms beside the hot thread)."""
+        self._note_skipped(skipped, last)
 
     def _take_timing(self, values: dict) -> None:
         """The controller's figures of its last iteration (``timing.*`` on its /diagnostics)."""

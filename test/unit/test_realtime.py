@@ -35,7 +35,7 @@ def test_update_equals_commit_of_compute_of_the_taken_trace():
     a, b = _memory(), _memory()
     assert a.update() is True
     taken = b.take_trace()
-    assert b._seen == [False] * N        # the memory started a fresh trace
+    assert not any(b._seen)              # the memory started a fresh trace
     new = b.compute(taken)
     assert b.iterations == 4             # compute changed nothing
     assert b.commit(new) is True
@@ -131,6 +131,25 @@ def test_a_swap_late_in_the_revolution_carries_the_samples_before_it_over_and_ke
     late = _rms_by_iteration(600, 8)
     assert late[0] == inline[0]                      # iteration 1: nothing learned yet, the same numbers
     assert late[-1] < 1.3 * inline[-1] and late[-1] < 3.0, (late, inline)
+
+
+def test_the_warm_up_of_the_update_changes_nothing():
+    """Controller.warm_up runs the worker's update once on a copy before the loop's clock starts."""
+    cold, hc = _loop()
+    warm, hw = _loop()
+    warm.controller.warm_up()
+    _samples(cold, hc, 2 * 5000 + 1)
+    _samples(warm, hw, 2 * 5000 + 1)
+    assert warm.controller.ilc.u == cold.controller.ilc.u and warm.controller.learned == cold.controller.learned == 2
+    assert warm.controller.u == cold.controller.u
+
+
+def test_a_learned_signal_carries_its_array_and_peak_and_the_trace_is_a_typed_buffer():
+    mem = _memory()
+    new = mem.compute(mem.take_trace())
+    assert list(new.array) == list(new) and new.peak == max(map(abs, new))
+    assert not new.array.flags.writeable
+    assert isinstance(mem._trace, array) and isinstance(mem._seen, bytearray)
 
 
 def test_a_pending_update_is_dropped_by_a_reset_of_learning():
