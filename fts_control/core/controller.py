@@ -51,6 +51,7 @@ from .config import (
     RealtimeConfig,
     ReentryConfig,
 )
+from .dac_fallback import DacFallback
 from .ilc import IlcMemory
 from .learning_filter import SlidingLaw, frequency_response, loop_matrices
 from .notch import Notch
@@ -169,6 +170,8 @@ class Controller:
         self.path_switches = 0
         # issue 12: per-sample marks (a late command, the controller's own measure) and the deferred update
         rt = RealtimeConfig.from_params(p)
+        # what the drive's DAC does at a latch without a new command (dac.on_missing), mirrored for the predictor
+        self.dac = DacFallback.from_params(p)
         self.max_bad_fraction = float(rt.max_bad_fraction)
         self.bad_window = int(rt.bad_window)
         #: ``defer(fn)`` runs ``fn`` off the hot path (the real-time loop's worker); None: the update runs inline
@@ -216,7 +219,9 @@ class Controller:
         self._theta_prev = NAN
         self._hold = False
         self.u = 0.0
-        self._u_dac_before = 0.0          # the command before the last (what a drive holds when the last is late)
+        self._u_dac_before = 0.0          # the command before the last (what a drive has when the last is late)
+        self._dac_before = self.dac.state()
+        self._late_now = self._late_prev = False
         self.u_request = 0.0
         self.limited = NOT_LIMITED
         self.yd = 0.0
@@ -254,7 +259,11 @@ class Controller:
         following-error fault); the samples count as not the law's, like late commands
         (``ilc.max_bad_fraction``), and the errors of the next ``ilc.bad_window`` samples are not learned.
         """
-        self.observer.coast(missed, u_out)
+        if self.dac.extrapolate:          # the drive's first-order hold over the latches it found no command at
+            self.observer.coast(missed, [self.dac.missing() for _ in range(missed)])
+        else:
+            self.dac.missing()
+            self.observer.coast(missed, u_out)
         self.it_late += missed
         self.it_samples += missed
         if self.bad_window > self._skip_record:
@@ -417,10 +426,14 @@ class Controller:
         self.late_marks += 1
         if self.bad_window > self._skip_record:
             self._skip_record = self.bad_window
-        # the drive held what was on its DAC over the interval this command was for, the command before (late
-        # or not, it came within two periods), and puts this one on at its next latch: the predictor propagates
-        # the held one over that interval (offline, 10 % of commands late: 148 nm against 151.5 without)
-        self.observer.hold_last(self._u_dac_before)
+        # over the interval this command was for, the drive had the command before if that one was late too (it
+        # came within that interval), else what dac.on_missing makes of its last voltages (hold: the command
+        # before); it puts this one on at its next latch.  The predictor propagates that voltage over the
+        # interval (offline, 10 % of commands late, hold: 148 nm against 151.5 without)
+        self.dac.restore(self._dac_before)
+        held = self.dac.put(self._u_dac_before) if self._late_prev else self.dac.missing()
+        self._late_now = True
+        self.observer.hold_last(held)
 
     def _submit_update(self) -> None:
         job = DeferredUpdate(self.ilc, self.ilc.take_trace(), self.inv_b, self._learning_design())
@@ -669,5 +682,8 @@ class Controller:
                 ilc.record_before_swap(j, e)
         blend.advance()
         self._u_dac_before, self.u = self.u, u
+        self._late_prev, self._late_now = self._late_now, False
+        self._dac_before = self.dac.state()
+        self.dac.put(u)                   # on at the next latch (unless mark_late says it came after it)
         self.observer.commit(u)
         return u

@@ -22,6 +22,7 @@ floats (~1 us).
 from __future__ import annotations
 
 from collections import deque
+from typing import Sequence
 
 import numpy as np
 
@@ -121,8 +122,9 @@ class DelayPredictor:
                   phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * u,
                   x2]
 
-    def coast(self, n: int, u: float) -> None:
-        """n samples without a measurement while the DAC held ``u``: advance the prior open-loop.
+    def coast(self, n: int, u: float | Sequence[float]) -> None:
+        """n samples without a measurement while the DAC held ``u`` (or put out ``u[i]`` at the i-th of them, a
+        drive's ``dac.on_missing`` extrapolate): advance the prior open-loop.
 
         The model of eq. (4) (the same ZOH as :meth:`commit`) is run through the open-loop interval
         with the commands known to have acted (those still in flight, then ``u``), so the law
@@ -133,12 +135,14 @@ class DelayPredictor:
         phi, g = self._phi, self._gam
         x0, x1, x2 = self.x
         sent, delay = self._sent, self.delay
-        for _ in range(int(n)):
-            ua = sent[0] if delay else u
+        seq = None if isinstance(u, (int, float)) else u
+        for i in range(int(n)):
+            ui = u if seq is None else seq[i]
+            ua = sent[0] if delay else ui
             x0, x1 = (phi[0][0] * x0 + phi[0][1] * x1 + phi[0][2] * x2 + g[0] * ua,
                       phi[1][0] * x0 + phi[1][1] * x1 + phi[1][2] * x2 + g[1] * ua)
             if delay:
-                sent.append(u)
+                sent.append(ui)
                 sent.popleft()
         self.x = [x0, x1, x2]
 

@@ -474,6 +474,17 @@ SPECS: tuple[Spec, ...] = (
     _s("sensor.noise_rms", 1e-9, "encoder white noise, m rms", 0.0, 1e-6, node="simulator"),
     _s("dac.bits", 16, "DAC resolution, bits (§5.1: NI PCI-6259)", 0, 32, node="simulator"),
     _s("dac.range", 10.0, "DAC range +-V; also the saturation", 0.1, 100.0, node="simulator"),
+    _s("dac.on_missing", "extrapolate", "what a free-running drive puts on the DAC at a latch that found no new "
+       "command: hold (the last voltage) or extrapolate (a first-order hold: the last voltage plus its last step, "
+       "for at most dac.extrapolate_max latches in a row, then held). The controller's predictor assumes the same. "
+       "Offline, ILC-ASMC, iteration 8, 1 % of the samples in stalls of 6 / 15 samples: hold 101 / 512 nm, "
+       "extrapolate 34 / 142 nm (README Real time)", choices=("hold", "extrapolate"), node="controller+simulator"),
+    _s("dac.extrapolate_max", 10, "dac.on_missing extrapolate: latches in a row it extrapolates before it holds "
+       "(a stalled controller's last slope is not continued into the clamp; over 1 ms a tangent stays nearer a "
+       "tool path's content up to ~200 Hz than the held voltage)", 0, 1000, node="controller+simulator"),
+    _s("dac.extrapolate_slew", 0.1, "dac.on_missing extrapolate: the largest step it continues, V per sample (the "
+       "nominal command's steps: at most 0.07-0.1 V); a larger last step (a swap, a re-entry) is continued at this",
+       0.0, 10.0, node="controller+simulator"),
     _s("spindle.rpm", 120.0, "spindle speed, rpm (one revolution = one ILC iteration, 0.5 s); live: a CNC "
        "speed change (0 stops the spindle)", 0.0, 10000.0, node=ALL3,
        live=True),

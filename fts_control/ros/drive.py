@@ -3,9 +3,13 @@
 The simulator node is one implementation of the FTS drive; a machine's drive node (an FPGA
 or EtherCAT encoder/DAC interface) is another.  A drive owns the **sample clock**: it latches
 the tool encoder (and the spindle angle) every ``sample_time`` of host time, whether or not the
-controller has answered, and at each latch it puts the newest command it has on the DAC
-(holding the last one when the answer is missing, counting it).  What it exchanges with the
-controller is exactly the topic contract of :mod:`fts_control.ros.topics`, in the same bytes:
+controller has answered, and at each latch it puts the newest command that came since the last latch
+on the DAC.  When none came (the answer is missing: counted) it does what ``dac.on_missing`` says, and
+the controller's predictor assumes the same rule (:class:`fts_control.core.dac_fallback.DacFallback`, the
+parameters are shared): ``hold`` the last voltage, or ``extrapolate`` (default), a first-order hold that
+continues the last step (bounded by ``dac.extrapolate_slew``) for up to ``dac.extrapolate_max`` latches,
+then holds.  A rig's drive that can only hold runs with ``dac.on_missing: hold``.  What it exchanges with
+the controller is exactly the topic contract of :mod:`fts_control.ros.topics`, in the same bytes:
 
 ==================  ==========================================================================
 ``encoder``         the encoder JointState (:class:`fts_control.ros.wire.JointStateWire`, joints

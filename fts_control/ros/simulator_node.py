@@ -39,6 +39,7 @@ from std_srvs.srv import Trigger
 from fts_sim.plant import FtsPlant
 
 from ..core import params as P
+from ..core.dac_fallback import DacFallback
 from . import inline_loop, message_info, parameters, process, qos, stamps
 from .wire import JointStateWire, decode
 
@@ -124,6 +125,9 @@ class SimulatorNode(Node):
         # after it is late too: that left the DAC open-loop for many samples, 2026-12-23)
         self._cmd_queue: deque[tuple[float, float]] = deque(maxlen=8)
         self._period = self.p["sample_time"] / self.p["rate_factor"]
+        # free-running: the DAC at a latch that found no new command (dac.on_missing: hold or a first-order hold)
+        self._dac = DacFallback.from_params(self.p)
+        self._fresh = False                # separate processes: a command came since the last latch
 
     # -- per sample ---------------------------------------------------------------
     def publish_sample(self) -> None:
@@ -202,6 +206,7 @@ class SimulatorNode(Node):
             self._newest_cmd = k
             self._got_command_for = k
             self.u_last = u
+            self._fresh = True
 
     # -- lockstep credit ------------------------------------------------------------
     @inline_loop.with_message_info
@@ -410,15 +415,19 @@ class SimulatorNode(Node):
                 # composed, latches served late after a stall: the DAC holds what it had at the latch's host time
                 latch = self._t0 + (self.plant.k + 1) * ts
                 q = self._cmd_queue
+                fresh = False
                 while q and q[0][0] <= latch:
                     self._u_dac = q.popleft()[1]
+                    fresh = True
                 if self._got_command_for != self.k or self._cmd_at > latch:
                     self.missing_commands += 1
-                self._apply(self._u_dac)
+                # a late command that came since the last latch goes on; none at all: dac.on_missing
+                self._apply(self._dac.put(self._u_dac) if fresh else self._dac.missing())
             else:
                 if self._got_command_for != self.k:
-                    self.missing_commands += 1       # hold the last command
-                self._apply(self.u_last)
+                    self.missing_commands += 1
+                self._apply(self._dac.put(self.u_last) if self._fresh else self._dac.missing())
+                self._fresh = False
             if self.max_samples and self.plant.k >= self.max_samples:
                 self.stopped = True
                 return None

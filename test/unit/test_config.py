@@ -98,7 +98,8 @@ def test_each_node_validates_its_own_and_the_shared_parameters_only():
                                 "reference.harmonic_phases", "reference.table_file", "reference.stroke",
                                 "model.a1", "model.a2", "model.b", "u_min", "u_max", "max_extrapolation",
                                 "reference.table_dirs", "safety.stamp_window", "safety.stamp_follow",
-                                "safety.phase_tolerance"}
+                                "safety.phase_tolerance", "dac.on_missing", "dac.extrapolate_max",
+                                "dac.extrapolate_slew"}
     assert {"spindle.rpm"} <= ctl & sim & sup
     for node in P.NODES:                                    # what the ROS bridge declares, by label
         assert {s.name for s in P.SPECS if s.node in P.roles(node)} == P.node_names(node)

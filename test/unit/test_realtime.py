@@ -273,12 +273,16 @@ def test_a_late_command_is_predicted_as_the_command_the_drive_held():
         assert late.update(1.3e-6) == held.update(1.3e-6), delay
 
 
-def test_a_late_mark_predicts_the_held_command_over_its_interval():
-    """The observer gets the command before the late one for the late one's interval; the law's output is unchanged."""
-    loop, hook = _loop(late_at=(5100,))
+@pytest.mark.parametrize("mode", ["hold", "extrapolate"])
+def test_a_late_mark_predicts_what_the_drive_put_out_over_its_interval(mode):
+    """The observer gets, for the late command's interval, what the drive's DAC had (dac.on_missing): the command
+    before (hold) or its first-order continuation, d1 + (d1 - d2) (extrapolate); the law's output is unchanged."""
+    loop, hook = _loop(late_at=(5100,), **{"dac.on_missing": mode})
     seen = {}
 
     def spy(s, c):
+        if s.k == 5098:
+            seen["before2"] = c.u
         if s.k == 5099:
             seen["before"] = c.u
         hook(s, c)
@@ -286,7 +290,29 @@ def test_a_late_mark_predicts_the_held_command_over_its_interval():
             seen["sent"], seen["predicted"] = c.u, c.observer._sent[-1]
     for _ in loop.run(10**6, on_sample=spy, max_samples=5101):
         pass
-    assert seen["predicted"] == seen["before"] != seen["sent"]
+    b1, b2 = seen["before"], seen["before2"]
+    assert abs(b1 - b2) < 0.1                             # (within dac.extrapolate_slew)
+    assert seen["predicted"] == (b1 if mode == "hold" else b1 + (b1 - b2)) and seen["predicted"] != seen["sent"]
+
+
+def test_the_dac_fallback_by_hand():
+    from fts_control.core.dac_fallback import DacFallback
+    d = DacFallback("extrapolate", 2, 1.0)
+    d.put(1.0)
+    d.put(1.5)
+    assert d.missing() == 2.0 and d.missing() == 2.5     # the last step continued, twice
+    assert d.missing() == 2.5 and d.missing() == 2.5     # then held
+    assert d.put(0.3) == 0.3 and d.missing() == 0.3 - 1.0   # a jump: continued at the slew bound only
+    h = DacFallback("hold", 10, 1.0)
+    h.put(1.0)
+    h.put(1.5)
+    assert h.missing() == 1.5 and h.missing() == 1.5
+    s = d.state()
+    d.missing()
+    d.restore(s)
+    assert d.state() == s
+    with pytest.raises(ValueError, match="dac.on_missing"):
+        DacFallback("ramp", 1, 1.0)
 
 
 def test_the_slow_thread_shares_the_hot_threads_cpu(monkeypatch):
