@@ -309,8 +309,12 @@ def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
         assert v["source_check"] == "node /probe, spindle /machine", v
         assert int(v["rejected.spindle_source"]) - int(v0["rejected.spindle_source"]) == 20, (v0, v)
         assert v["phase_rejected_inconsistent"] == "0", v
-        off = [k for k, m in enumerate(d.cmds) if k >= 400
-               and abs(m.position[0] - 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi)))) > 1e-12]
+        # each answer by its stamp (under load an answer may be missing or come twice: counted elsewhere)
+        by_k = {stamps.stamp_ns(m.header.stamp) // TS_NS: m for m in d.cmds}
+        after = [k for k in by_k if k >= 400]
+        assert len(after) >= 190, sorted(after)[:10]
+        off = [k for k in after
+               if abs(by_k[k].position[0] - 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi)))) > 1e-12]
         assert not off, off[:10]                                            # y_d from the machine's phase only
     finally:
         machine.close()
