@@ -18,3 +18,5 @@
       law: pd             # eq. (26)'s PD-type law (the default is the model-based learning filter)
     asmc:
       eta_max: 15.0       # the bound this profile was measured with (the default is 5 since issue 13)
+    pid:
+      ki: 1.838e+8        # the gain this profile was measured with (the default is 2.3e8 since 2026-12-23)

@@ -187,7 +187,9 @@ SPECS: tuple[Spec, ...] = (
        "conditional_integration (stand still) or none (go on)", choices=tuple(a.value for a in AntiWindup),
        node="controller"),
     _s("pid.kp", 3.445e5, "PID proportional gain, V/m", 0.0, 1e8, node="controller", live=True),
-    _s("pid.ki", 1.838e8, "PID integral gain, V/(m s)", 0.0, 1e12, node="controller", live=True),
+    _s("pid.ki", 2.3e8, "PID integral gain, V/(m s) (1.838e8 before 2026-12-23: at b -20 % the PID tracked past 1 um, "
+       "1 000 nm; 2.3e8: 839 nm, and every grid point better but hysteresis x0, 91.4 -> 93.1; the gain margin on the "
+       "nominal rig stays x2.44, set by kp and kd)", 0.0, 1e12, node="controller", live=True),
     _s("pid.kd", 215.3, "PID derivative gain, V s/m", 0.0, 1e4, node="controller", live=True),
     _s("pid.feedforward", True, "add the model's inverse (a1 yd + a2 yd' + yd'')/b, as eq. (8) does",
        node="controller", live=True),
