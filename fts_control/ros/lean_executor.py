@@ -206,18 +206,11 @@ class LeanExecutor(SingleThreadedExecutor):
             ws = c.wait_set
             ws.clear_entities()
             free.clear()
-            for e, h, _p, _n in c.subs:
-                if ok(e):
-                    ws.add_subscription(h)
-            for e, h, _p, _n in c.clients:
-                if ok(e):
-                    ws.add_client(h)
-            for e, h, _p, _n in c.services:
-                if ok(e):
-                    ws.add_service(h)
-            for e, h, _p, _n in c.timers:
-                if ok(e):
-                    ws.add_timer(h)
+            for entities, add in ((c.subs, ws.add_subscription), (c.clients, ws.add_client),
+                                  (c.services, ws.add_service), (c.timers, ws.add_timer)):
+                for e, h, _p, _n in entities:
+                    if ok(e):
+                        add(h)
             for e, h, _p, _n in c.guards:
                 if ok(e):
                     if e._executor_triggered:
