@@ -114,6 +114,7 @@ class IlcGains(View):
     alpha_steady: float = _p("ilc.alpha_steady")
     fast_updates: int = _p("ilc.fast_updates")
     phase_adapt: bool = _p("ilc.phase_adapt")
+    divergence_guard: bool = _p("ilc.divergence_guard")
 
 
 @dataclass(frozen=True)

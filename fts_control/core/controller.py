@@ -604,6 +604,7 @@ class Controller:
             self.learned += 1
         elif self._pending is None:
             ilc.clear_trace()
+            ilc.forget_step()             # the next update does not follow this iteration's signal alone
         if self._pending_path is not None:
             self._switch_path(self._pending_path)
         return learned

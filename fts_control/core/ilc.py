@@ -38,6 +38,15 @@ the error by T dU, the next trace shows the change it made, and per octave band 
 sum conj(T dU) dE, over the updates whose change stands out of the noise, turns T in the next updates.  The
 magnitude is not corrected: noise biases it (upward, ~1/alpha at the floor), while its bias on the phase is
 toward zero, so a wrong estimate only leaves the learning as the model alone would.
+
+``ilc.divergence_guard`` (default on) is for the magnitude, where the model's error is worst: a closed loop near
+its stability limit (two samples of delay where the model has one, with a 2 kHz mode and b -20 %) answers the
+learned signal 3-8x the model at 400-800 Hz, with its phase turning by 60-100 deg inside an octave, and the
+learning there grows x3-7 in one update whatever alpha (|1 - alpha rho| > 1).  Measuring rho from the updates
+does not help (its phase varies too much inside a band for the updates to count as evidence before it has
+diverged), so the guard judges by the outcome: per third-octave window, once the error has grown to x3 rms the
+lowest it had there (above 1 nm), the signal there goes back to the one of that lowest error, and the window
+learns with a quarter of its gain from then on.  The figures: README, Robustness.
 """
 from __future__ import annotations
 
@@ -67,6 +76,18 @@ ADAPT_SNR = 1.5
 #: the largest phase correction, rad (a wrong estimate at the bound still converges where the rig is exact: 75 deg
 #: is inside the 76 deg alpha 0.5 tolerates; past it the rig, not the estimate, is the problem)
 ADAPT_MAX_PHASE = math.radians(75.0)
+#: ilc.divergence_guard: the third-octave windows (Hz) in which each update's effect is checked
+GUARD_EDGES = tuple(50.0 * 2.0 ** (k / 3.0) for k in range(16))          # 50 Hz .. 1.6 kHz
+#: the learning made a window's error grow when its energy is more than this many times the lowest seen there (x3
+#: rms: a rig answering the learned signal 3-8x the model at 400-800 Hz grew x2.6-6.7 in one update; at hysteresis
+#: x2 windows at the floor move x1.5-2.3 by chance and must not count)
+GUARD_GROWTH = 9.0
+#: ... the lowest taken as at least this rms (m): a window that held next to nothing (leakage of its neighbours'
+#: learning, 0.01 nm) counts as grown only past x3 this
+GUARD_FLOOR = 1e-9
+#: the learning gain of a window where an update made the error grow is multiplied by this, down to GUARD_MIN_GAIN
+GUARD_CUT = 0.25
+GUARD_MIN_GAIN = 1.0 / 64.0
 
 
 def gap_weights(seen: np.ndarray) -> np.ndarray:
@@ -118,6 +139,9 @@ class LearnedSignal(list):
     array: np.ndarray | None = None
     #: max |value| (m/s^2): the authority check without a pass over the list
     peak: float | None = None
+    #: ilc.divergence_guard: (the lowest error energy per window, the signal's spectrum that gave it, the per-bin
+    #: gain this update leaves, the windows it rolled back)
+    guard: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
 
 
 def band_phase(acc: np.ndarray) -> np.ndarray:
@@ -213,6 +237,13 @@ class IlcMemory:
         self._bands = [(f >= lo) & (f < hi) for lo, hi in zip(ADAPT_EDGES[:-1], ADAPT_EDGES[1:])]
         self._evidence: tuple[np.ndarray, np.ndarray] | None = None   # the last committed update's (T dU, E)
         self._adapt = np.zeros(len(self._bands), dtype=complex)         # sum conj(T dU) dE per band
+        # ilc.divergence_guard, per window: the lowest error energy seen since the loop last changed (inf: none
+        # yet), the learned signal's spectrum that gave it (per bin), and the learning gain per bin
+        self._guard_windows = [np.flatnonzero((f >= lo) & (f < hi))
+                               for lo, hi in zip(GUARD_EDGES[:-1], GUARD_EDGES[1:])]
+        self._guard_gain = np.ones(f.shape[0])
+        self._forget_best()
+        self.guard_rollbacks = 0                  # windows rolled back since the start (diagnostics)
         self.set_gains(gains)
         self.clear_trace()
 
@@ -226,6 +257,10 @@ class IlcMemory:
         self.transition_samples = int(g.transition_samples)
         self.alpha_steady, self.fast_updates = float(g.alpha_steady), int(g.fast_updates)
         self.phase_adapt = bool(g.phase_adapt)
+        self.divergence_guard = bool(g.divergence_guard)
+        if not self.divergence_guard and hasattr(self, "_guard_gain"):
+            self._guard_gain = np.ones(self._guard_gain.shape[0])     # switched off live: forgotten
+            self._forget_best()
         if not self.phase_adapt:
             self._forget_phase()
         if not hasattr(self, "_closed_loop"):
@@ -402,16 +437,20 @@ class IlcMemory:
         and the jitter of e_rms from one iteration to the next."""
         return self.alpha if self.iterations < self.fast_updates else self.alpha_steady
 
-    def learning_increment(self, e: np.ndarray, correction: np.ndarray | None = None) -> np.ndarray:
+    def learning_increment(self, e: np.ndarray, correction: np.ndarray | None = None,
+                           weight: np.ndarray | None = None) -> np.ndarray:
         """-e^{lambda0 t} (K_P e + K_D e'), advanced by ``lead`` samples (eq. 26 in e = y - y_d).
 
         With ``ilc.law`` model and a closed loop set (:meth:`set_closed_loop`): -alpha Q T^{-1} e instead,
-        with T turned by ``correction`` (e^{j phi(f)}, :meth:`measured_phase`) when given.
+        with T turned by ``correction`` (e^{j phi(f)}, :meth:`measured_phase`) when given, times the per-bin
+        ``weight`` (ilc.divergence_guard) when given.
         """
         lf = self._lfilter
         if lf is not None:
             if correction is not None:
                 lf = lf * np.conj(correction)          # the inverse of T e^{j phi}
+            if weight is not None:
+                lf = lf * weight
             inc = np.fft.irfft(np.fft.rfft(e) * lf, n=e.shape[0])
             return inc * (self.learning_gain() / self.alpha) if self.alpha > 0.0 else inc
         de = (np.roll(e, -1) - np.roll(e, 1)) / (2.0 * self.dt)   # central difference: zero phase
@@ -489,13 +528,18 @@ class IlcMemory:
             if self._lfilter is not None:
                 e = e * gap_weights(seen)
         adapting = self.phase_adapt and self._lfilter is not None and self._closed_loop is not None
-        big_e = np.fft.rfft(e) if adapting else None
+        guarding = self.divergence_guard and self._lfilter is not None
+        big_e = np.fft.rfft(e) if adapting or guarding else None
         acc = self._accumulate(big_e) if adapting else None
         corr = phase_correction(self.frequencies(), acc) if adapting else None
-        new = apply_q(u_arr + self.learning_increment(e, corr), self._q)
+        base, weight, guard = u_arr, None, None
+        if guarding:
+            base, weight, guard = self._guarded(big_e, u_arr)
+        new = apply_q(base + self.learning_increment(e, corr, weight), self._q)
         if not np.all(np.isfinite(new)):
             return None
         out = to_signal(new)
+        out.guard = guard
         out.peak = float(np.max(np.abs(new)))
         if self._lfilter is not None:
             out.transition = new - u_arr if self._transition_gain is not None else None
@@ -530,6 +574,64 @@ class IlcMemory:
                 acc[b] += cross
         return acc
 
+    def _guarded(self, big_e: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, tuple]:
+        """ilc.divergence_guard (pure): (the signal to learn on, the per-bin weight of this update's increment or
+        None, the guard's state after this update) for the trace of spectrum ``big_e`` played with ``u``.
+
+        Where the learning made the error grow (:meth:`_grown`), the signal there goes back to the one that gave
+        the lowest error there, this update learns nothing there, and the learning gain there is cut by
+        ``GUARD_CUT`` from now on (down to ``GUARD_MIN_GAIN``).  Everywhere else the update is as computed.
+        """
+        big_u = np.fft.rfft(u)
+        best_e, best_u, grown = self._grown(big_e, big_u)
+        gain = self._guard_gain
+        if not grown:
+            return u, (gain if np.any(gain < 1.0) else None), (best_e, best_u, gain, 0)
+        bins = np.concatenate([self._guard_windows[w] for w in grown])
+        back = np.zeros(big_u.shape[0], dtype=bool)
+        back[bins] = True
+        base = np.fft.irfft(np.where(back, best_u, big_u), n=self.n)
+        gain = gain.copy()
+        gain[bins] = np.maximum(gain[bins] * GUARD_CUT, GUARD_MIN_GAIN)
+        return base, np.where(back, 0.0, gain), (best_e, best_u, gain, len(grown))
+
+    def _grown(self, big_e: np.ndarray, big_u: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """ilc.divergence_guard (pure): the windows where the learning made the error grow, with the lowest
+        energies and their signal updated by this trace (E, played with the signal U).
+
+        Grown: the energy is more than ``GUARD_GROWTH`` x the lowest seen there since the loop last changed (or
+        x the energy of ``GUARD_FLOOR`` rms if the lowest was below it).  The lowest, not the last: a slow
+        divergence (x1.1 a revolution) never grows x3 in one update.
+        """
+        best_e, best_u = self._guard_best_e.copy(), self._guard_best_u.copy()
+        floor = 0.5 * (GUARD_FLOOR * self.n) ** 2          # rms^2 = 2 sum |E|^2 / n^2 (one-sided spectrum)
+        out = []
+        for w, idx in enumerate(self._guard_windows):
+            now = float(np.sum(np.abs(big_e[idx]) ** 2))
+            if now < best_e[w]:
+                best_e[w] = now
+                best_u[idx] = big_u[idx]
+            elif now > GUARD_GROWTH * max(best_e[w], floor):
+                out.append(w)
+        return best_e, best_u, out
+
+    def _forget_best(self) -> None:
+        self._guard_best_e = np.full(len(self._guard_windows), np.inf)
+        self._guard_best_u = np.zeros(self._guard_gain.shape[0], dtype=complex)
+
+    def forget_step(self) -> None:
+        """An iteration was not learned from (the loop may have changed: an oscillation's verdict, a re-entry):
+        the next trace does not follow the last update alone.  The phase evidence and the divergence guard's
+        lowest errors start again at the next update (the guard's gains stay: they are the rig's)."""
+        self._evidence = None
+        self._forget_best()
+
+    def guard_cut(self) -> list[tuple[float, float]]:
+        """ilc.divergence_guard: (window's lower edge Hz, its learning gain) of every window learning with less than
+        its full gain (a window where the learning made the error grow)."""
+        return [(GUARD_EDGES[w], float(self._guard_gain[idx[0]])) for w, idx in enumerate(self._guard_windows)
+                if idx.size and self._guard_gain[idx[0]] < 1.0]
+
     def measured_phase(self) -> list[tuple[float, float]]:
         """(band centre Hz, phase of the rig's T over the model's, deg) per band, as the learning uses it."""
         lo, hi = np.array(ADAPT_EDGES[:-1]), np.array(ADAPT_EDGES[1:])
@@ -542,8 +644,13 @@ class IlcMemory:
     def commit(self, new: list[float] | None) -> bool:
         """Play ``new`` (a :meth:`compute` result) from the next sample on; False for None."""
         if new is None:
-            self._evidence = None             # the next trace does not follow a known change
+            self.forget_step()                # the next trace does not follow a known change
             return False
+        guard = getattr(new, "guard", None)
+        if guard is not None:
+            new.guard = None                  # not kept with the signal (persistence, the bank of paths)
+            self._guard_best_e, self._guard_best_u, self._guard_gain = guard[0], guard[1], guard[2]
+            self.guard_rollbacks += guard[3]
         ev, acc = getattr(new, "evidence", None), getattr(new, "adapt", None)
         if acc is not None:
             new.evidence = new.adapt = None   # not kept with the signal (persistence, the bank of paths)
@@ -567,6 +674,8 @@ class IlcMemory:
         self._switch = None
         self._drop_transition()
         self._forget_phase()                  # start over: what was measured on the way goes too
+        self._guard_gain = np.ones(self._guard_gain.shape[0])
+        self._forget_best()
         self.u = [0.0] * self.n
         self.iterations = 0
         self.clear_trace()
@@ -577,6 +686,6 @@ class IlcMemory:
             raise ValueError(f"learned signal must be {self.n} finite values")
         self._switch = None
         self._drop_transition()
-        self._evidence = None                 # the rig's phase stays; the next change starts from this signal
+        self.forget_step()                    # the rig's phase and gains stay; the next change starts from this signal
         self.u = to_signal(u)
         self.iterations = int(iterations)

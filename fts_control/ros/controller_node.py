@@ -790,6 +790,10 @@ class ControllerNode(LifecycleNode):
         if ilc is not None and ilc.law == "model" and ilc.phase_adapt:
             # the rig's phase against the model's T per band (ilc.phase_adapt): what the learning corrects by
             values["ilc_phase_deg"] = " ".join(f"{hz:.0f}Hz:{deg:+.0f}" for hz, deg in ilc.measured_phase())
+        if ilc is not None and ilc.law == "model" and ilc.divergence_guard:
+            # ilc.divergence_guard: where the learning made the error grow, and the gain it learns with there since
+            values["ilc_rollbacks"] = ilc.guard_rollbacks
+            values["ilc_gain_cut"] = " ".join(f"{hz:.0f}Hz:x{g:.3g}" for hz, g in ilc.guard_cut()) or "-"
         self._log_oscillations(c)
         if c.osc is not None:       # issue 13: the oscillation guard, and what it changed on this rig
             values.update(oscillations=c.oscillation_count, gain_scale=f"{c.gain_scale:.4g}",
@@ -825,6 +829,12 @@ class ControllerNode(LifecycleNode):
             level, msg = DiagnosticStatus.WARN, (f"the loop oscillated {c.oscillation_count} times (last: "
                                                  f"{values['last_oscillation']}): identify the rig and load its "
                                                  "file (README, Commissioning)")
+        elif ilc is not None and ilc.guard_rollbacks:
+            level, msg = DiagnosticStatus.WARN, (f"the learning made the error grow and was taken back in "
+                                                 f"{ilc.guard_rollbacks} windows (learning there at a lower gain: "
+                                                 f"{values.get('ilc_gain_cut', '-')}): the rig answers it far more "
+                                                 "than the model there; identify the rig and load its file (README, "
+                                                 "Commissioning)")
         elif self.skipped_boundaries:
             level, msg = DiagnosticStatus.WARN, (f"{self.skipped_boundaries} boundaries did not learn "
                                                  f"(last: {self.last_skip})")

@@ -256,6 +256,7 @@ def test_controller_reports_a_boundary_it_could_not_learn(env):
         # ilc.phase_adapt on: the measured phase per band, none yet (one update, no change measured after it)
         assert d["ilc_phase_deg"].split() == ["7Hz:+0", "71Hz:+0", "141Hz:+0", "283Hz:+0", "566Hz:+0",
                                               "1131Hz:+0"], d
+        assert d["ilc_rollbacks"] == "0" and d["ilc_gain_cut"] == "-", d    # ilc.divergence_guard: nothing taken back
     finally:
         probe.close()
         stop(proc)

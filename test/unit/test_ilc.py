@@ -14,7 +14,8 @@ def memory(kp, kd, lambda0, q_cutoff_hz=0.0, lead=0, ki=0.0, q_order=2):
     """A memory with these gains (identity Q and no lead unless given: eq. 26 as written)."""
     return IlcMemory(N, DT, IlcGains(kp=kp, kd=kd, ki=ki, lambda0=lambda0, q_cutoff_hz=q_cutoff_hz,
                                      q_order=q_order, lead_samples=lead, law="pd", alpha=0.9,
-                                     transition_samples=0, alpha_steady=0.9, fast_updates=0, phase_adapt=False))
+                                     transition_samples=0, alpha_steady=0.9, fast_updates=0, phase_adapt=False,
+                                     divergence_guard=False))
 
 
 def fill(mem, e):
@@ -102,11 +103,12 @@ def _run_revolution(a, b, c, x, w, d):
 
 
 def model_memory(alpha=0.8, q_cutoff_hz=1500.0, transition_samples=0, alpha_steady=None, fast_updates=0,
-                 phase_adapt=False):
+                 phase_adapt=False, divergence_guard=False):
     mem = IlcMemory(N, DT, IlcGains(kp=0.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=q_cutoff_hz, q_order=2,
                                     lead_samples=0, law="model", alpha=alpha, transition_samples=transition_samples,
                                     alpha_steady=alpha if alpha_steady is None else alpha_steady,
-                                    fast_updates=fast_updates, phase_adapt=phase_adapt))
+                                    fast_updates=fast_updates, phase_adapt=phase_adapt,
+                                    divergence_guard=divergence_guard))
     from fts_control.core.learning_filter import frequency_response
     a, b, c = _loop()
     mem.set_closed_loop(frequency_response(a, b, c, mem.frequencies(), DT), (a, b, c))
@@ -161,7 +163,8 @@ def test_model_law_converges_through_the_switching_transient():
 def test_model_law_without_a_closed_loop_falls_back_to_pd():
     mem = IlcMemory(N, DT, IlcGains(kp=1.0, kd=0.0, ki=0.0, lambda0=0.0, q_cutoff_hz=0.0, q_order=2,
                                     lead_samples=0, law="model", alpha=0.9, transition_samples=0,
-                                    alpha_steady=0.9, fast_updates=0, phase_adapt=False))
+                                    alpha_steady=0.9, fast_updates=0, phase_adapt=False,
+                                     divergence_guard=False))
     e = np.linspace(-1.0, 1.0, N)
     fill(mem, e)
     assert mem.update()
@@ -353,5 +356,91 @@ def test_phase_adapt_state_follows_the_signal_it_was_measured_on():
     mem.set_gains(mem.gains)
     _learn_on_rig(mem, -40.0, 3)
     from dataclasses import replace
-    mem.set_gains(replace(mem.gains, phase_adapt=False))         # switched off live: forgotten, not applied
+    mem.set_gains(replace(mem.gains, phase_adapt=False))       # switched off live: forgotten, not applied
     assert all(deg == 0.0 for _, deg in mem.measured_phase()) and mem._evidence is None
+
+
+# -- ilc.divergence_guard: the learning never keeps what made a window grow (issue 13) --------------------------
+GUARD_TONES_HZ = (140.0, 560.0)
+
+
+def _learn_on_band_rig(mem, ratio, iterations, lo=400.0, hi=700.0, noise=0.0, seed=5):
+    """Iterations on a rig whose T is the model's times ``ratio`` in [lo, hi) Hz (a loop near its stability limit
+    answers 3-8x the model there): e_rms per iteration and the 560 Hz tone's amplitude per iteration."""
+    from fts_control.core.learning_filter import frequency_response
+    a, b, c = _loop()
+    f = mem.frequencies()
+    t_rig = frequency_response(a, b, c, f, DT) * np.where((f >= lo) & (f < hi), ratio, 1.0)
+    t = np.arange(N) * DT
+    d = sum(2e-8 * np.sin(2 * np.pi * fr * t + fr) for fr in GUARD_TONES_HZ)
+    rng = np.random.default_rng(seed)
+    rms, tone = [], []
+    k560 = int(round(560.0 * N * DT))
+    for _ in range(iterations):
+        e = d + np.fft.irfft(t_rig * np.fft.rfft(mem.u), n=N) + noise * rng.standard_normal(N)
+        rms.append(float(np.sqrt(np.mean(e ** 2))))
+        tone.append(2.0 * abs(np.fft.rfft(e)[k560]) / N)
+        fill(mem, e)
+        assert mem.update()
+    return rms, tone
+
+
+def test_divergence_guard_takes_back_what_made_a_window_grow():
+    """A rig answering the learned signal 6x the model at 400-700 Hz: |1 - 0.8 x 6| = 3.8, the learning there grows
+    x3.8 per update without the guard; with it the window goes back to its best signal and learns with a quarter,
+    then a sixteenth of the gain (|1 - 0.8 x 6 / 16| = 0.7: it converges), while 140 Hz learns as on an exact rig
+    (to the switching transient's removal, which spans the bins)."""
+    plain_rms, plain_tone = _learn_on_band_rig(model_memory(alpha=0.8), 6.0, 12)
+    assert plain_tone[-1] > 100 * plain_tone[0]                   # diverges without the guard
+    mem = model_memory(alpha=0.8, divergence_guard=True)
+    rms, tone = _learn_on_band_rig(mem, 6.0, 12)
+    assert mem.guard_rollbacks >= 1
+    assert max(tone) < 4.0 * tone[0]                              # caught at x3 rms of the lowest, not later
+    assert tone[-1] < 0.5 * tone[0]                               # and learned there after all, slowly
+    k140 = int(round(140.0 * N * DT))
+    exact = model_memory(alpha=0.8)
+    _learn_on_band_rig(exact, 1.0, 12)
+    assert abs(np.fft.rfft(mem.u)[k140]) == pytest.approx(abs(np.fft.rfft(exact.u)[k140]), rel=1e-3)
+    assert min(mem._guard_gain) < 1.0 and mem._guard_gain[k140] == 1.0
+
+
+def test_divergence_guard_catches_a_slow_divergence():
+    """2.6x the model: the 560 Hz tone grows ~x1.05 per update (x38 over 40 without the guard), never x3 in one;
+    the lowest error seen is the reference, so it is caught at x3 of that, and learned with a quarter of the gain
+    after."""
+    plain = _learn_on_band_rig(model_memory(alpha=0.8), 2.6, 40)[1]
+    assert plain[-1] > 30 * plain[0]
+    mem = model_memory(alpha=0.8, divergence_guard=True)
+    tone = _learn_on_band_rig(mem, 2.6, 40)[1]
+    assert mem.guard_rollbacks >= 1
+    assert max(tone) < 3.0 * tone[0] and tone[-1] < 0.05 * tone[0]
+
+
+def test_divergence_guard_changes_nothing_where_the_learning_converges():
+    """On a rig that is the model, with and without noise at the floor, the guard never acts: bit for bit the same
+    learning."""
+    for noise in (0.0, 2e-10, 2e-9):
+        on, off = model_memory(alpha=0.8, divergence_guard=True), model_memory(alpha=0.8)
+        a = _learn_on_band_rig(on, 1.0, 25, noise=noise)
+        b = _learn_on_band_rig(off, 1.0, 25, noise=noise)
+        assert a == b and on.guard_rollbacks == 0 and np.array_equal(on.u, off.u), noise
+
+
+def test_divergence_guard_state_follows_the_rig_and_the_signal():
+    """The cut gains are the rig's: a load keeps them and forgets the lowest errors (another signal), a refused
+    update forgets the lowest errors, a reset or switching the guard off forgets both."""
+    mem = model_memory(alpha=0.8, divergence_guard=True)
+    _learn_on_band_rig(mem, 6.0, 4)
+    cut = mem._guard_gain.copy()
+    assert min(cut) < 1.0 and np.isfinite(mem._guard_best_e).all()
+    assert getattr(mem.u, "guard", None) is None                 # not kept with the signal
+    mem.load(np.zeros(N), 0)
+    assert np.array_equal(mem._guard_gain, cut) and np.isinf(mem._guard_best_e).all()
+    _learn_on_band_rig(mem, 6.0, 2)
+    assert not mem.commit(None) and np.isinf(mem._guard_best_e).all()
+    mem.reset()
+    assert (mem._guard_gain == 1.0).all() and np.isinf(mem._guard_best_e).all()
+    _learn_on_band_rig(mem, 6.0, 4)
+    from dataclasses import replace
+    mem.set_gains(replace(mem.gains, divergence_guard=False))
+    assert (mem._guard_gain == 1.0).all()
