@@ -45,8 +45,10 @@ learned signal 3-8x the model at 400-800 Hz, with its phase turning by 60-100 de
 learning there grows x3-7 in one update whatever alpha (|1 - alpha rho| > 1).  Measuring rho from the updates
 does not help (its phase varies too much inside a band for the updates to count as evidence before it has
 diverged), so the guard judges by the outcome: per third-octave window, once the error has grown to x3 rms the
-lowest it had there (above 1 nm), the signal there goes back to the one of that lowest error, and the window
-learns with a quarter of its gain from then on.  The figures: README, Robustness.
+lowest it had there (above 1 nm), the signal there goes back to the one of that lowest error, the rig's ratio
+to the model there is measured from that growth (the change of the error since its lowest against the model's
+prediction for the change of the signal: a measurement with the signal in it), and the window learns through
+T times that ratio, with a quarter of its gain, from then on.  The figures: README, Robustness.
 """
 from __future__ import annotations
 
@@ -88,6 +90,8 @@ GUARD_FLOOR = 1e-9
 #: the learning gain of a window where an update made the error grow is multiplied by this, down to GUARD_MIN_GAIN
 GUARD_CUT = 0.25
 GUARD_MIN_GAIN = 1.0 / 64.0
+#: the rig's ratio to the model measured in a window where the learning grew is taken within these magnitudes
+GUARD_RATIO = (0.25, 16.0)
 
 
 def gap_weights(seen: np.ndarray) -> np.ndarray:
@@ -139,9 +143,9 @@ class LearnedSignal(list):
     array: np.ndarray | None = None
     #: max |value| (m/s^2): the authority check without a pass over the list
     peak: float | None = None
-    #: ilc.divergence_guard: (the lowest error energy per window, the signal's spectrum that gave it, the per-bin
-    #: gain this update leaves, the windows it rolled back)
-    guard: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
+    #: ilc.divergence_guard: (the lowest error energy per window, the signal's and the error's spectra that gave
+    #: it, the per-bin gain and the per-window ratio rig / model this update leaves, the windows it rolled back)
+    guard: tuple | None = None
 
 
 def band_phase(acc: np.ndarray) -> np.ndarray:
@@ -242,6 +246,7 @@ class IlcMemory:
         self._guard_windows = [np.flatnonzero((f >= lo) & (f < hi))
                                for lo, hi in zip(GUARD_EDGES[:-1], GUARD_EDGES[1:])]
         self._guard_gain = np.ones(f.shape[0])
+        self._guard_ratio = np.ones(len(self._guard_windows), dtype=complex)
         self._forget_best()
         self.guard_rollbacks = 0                  # windows rolled back since the start (diagnostics)
         self.set_gains(gains)
@@ -260,6 +265,7 @@ class IlcMemory:
         self.divergence_guard = bool(g.divergence_guard)
         if not self.divergence_guard and hasattr(self, "_guard_gain"):
             self._guard_gain = np.ones(self._guard_gain.shape[0])     # switched off live: forgotten
+            self._guard_ratio = np.ones(len(self._guard_windows), dtype=complex)
             self._forget_best()
         if not self.phase_adapt:
             self._forget_phase()
@@ -579,21 +585,59 @@ class IlcMemory:
         None, the guard's state after this update) for the trace of spectrum ``big_e`` played with ``u``.
 
         Where the learning made the error grow (:meth:`_grown`), the signal there goes back to the one that gave
-        the lowest error there, this update learns nothing there, and the learning gain there is cut by
-        ``GUARD_CUT`` from now on (down to ``GUARD_MIN_GAIN``).  Everywhere else the update is as computed.
+        the lowest error there, this update learns nothing there, the rig's response there is measured from that
+        growth (:meth:`_window_ratio`) and learned through from then on (T times it, :meth:`_ratio_per_bin`),
+        and the learning gain there is cut by ``GUARD_CUT`` (down to ``GUARD_MIN_GAIN``).  Everywhere else the
+        update is as computed.
         """
         big_u = np.fft.rfft(u)
-        best_e, best_u, grown = self._grown(big_e, big_u)
-        gain = self._guard_gain
-        if not grown:
-            return u, (gain if np.any(gain < 1.0) else None), (best_e, best_u, gain, 0)
-        bins = np.concatenate([self._guard_windows[w] for w in grown])
-        back = np.zeros(big_u.shape[0], dtype=bool)
-        back[bins] = True
-        base = np.fft.irfft(np.where(back, best_u, big_u), n=self.n)
-        gain = gain.copy()
-        gain[bins] = np.maximum(gain[bins] * GUARD_CUT, GUARD_MIN_GAIN)
-        return base, np.where(back, 0.0, gain), (best_e, best_u, gain, len(grown))
+        best_e, best_u, best_big_e, grown = self._grown(big_e, big_u)
+        gain, ratio = self._guard_gain, self._guard_ratio
+        if grown:
+            bins = np.concatenate([self._guard_windows[w] for w in grown])
+            back = np.zeros(big_u.shape[0], dtype=bool)
+            back[bins] = True
+            if self._closed_loop is not None:
+                ratio = ratio.copy()
+                for w in grown:
+                    ratio[w] = self._window_ratio(w, big_e, big_u, ratio[w])
+            base = np.fft.irfft(np.where(back, best_u, big_u), n=self.n)
+            gain = gain.copy()
+            gain[bins] = np.maximum(gain[bins] * GUARD_CUT, GUARD_MIN_GAIN)
+            weight = np.where(back, 0.0, gain)
+        else:
+            base, weight = u, (gain if np.any(gain < 1.0) else None)
+        if weight is not None and np.any(ratio != 1.0):
+            weight = weight / self._ratio_per_bin(ratio)
+        return base, weight, (best_e, best_u, best_big_e, gain, ratio, len(grown))
+
+    def _window_ratio(self, w: int, big_e: np.ndarray, big_u: np.ndarray, old: complex) -> complex:
+        """The rig's response over the model's in window ``w``, from the change since its lowest error: the signal
+        moved by dU = U - U_best, the error by dE = E - E_best, the model predicted T dU (least squares over the
+        window's bins).  Grown x3 rms, the change is mostly the learning's own: a measurement with signal in it.
+        ``old`` where it cannot be measured."""
+        idx = self._guard_windows[w]
+        pred = self._closed_loop[idx] * (big_u[idx] - self._guard_best_u[idx])
+        d = big_e[idx] - self._guard_best_big_e[idx]
+        pp = float(np.sum(np.abs(pred) ** 2))
+        if pp <= 0.0:
+            return old
+        c = complex(np.sum(np.conj(pred) * d) / pp)
+        if not np.isfinite(c) or c == 0:
+            return old
+        lo, hi = GUARD_RATIO
+        return c / abs(c) * min(max(abs(c), lo), hi)
+
+    def _ratio_per_bin(self, ratio: np.ndarray) -> np.ndarray:
+        """The measured ratios per window as a smooth per-bin correction: log |c| and the phase interpolated
+        linearly in log f between the windows' centres (1 outside the windows' span: no correction)."""
+        f = self.frequencies()
+        lo, hi = np.array(GUARD_EDGES[:-1]), np.array(GUARD_EDGES[1:])
+        x = np.log(np.sqrt(lo * hi))
+        xf = np.log(np.maximum(f, 1e-9))
+        lm = np.interp(xf, x, np.log(np.abs(ratio)), left=0.0, right=0.0)
+        ph = np.interp(xf, x, np.unwrap(np.angle(ratio)), left=0.0, right=0.0)
+        return np.exp(lm + 1j * ph)
 
     def _grown(self, big_e: np.ndarray, big_u: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int]]:
         """ilc.divergence_guard (pure): the windows where the learning made the error grow, with the lowest
@@ -603,7 +647,7 @@ class IlcMemory:
         x the energy of ``GUARD_FLOOR`` rms if the lowest was below it).  The lowest, not the last: a slow
         divergence (x1.1 a revolution) never grows x3 in one update.
         """
-        best_e, best_u = self._guard_best_e.copy(), self._guard_best_u.copy()
+        best_e, best_u, best_big_e = self._guard_best_e.copy(), self._guard_best_u.copy(), self._guard_best_big_e.copy()
         floor = 0.5 * (GUARD_FLOOR * self.n) ** 2          # rms^2 = 2 sum |E|^2 / n^2 (one-sided spectrum)
         out = []
         for w, idx in enumerate(self._guard_windows):
@@ -611,13 +655,15 @@ class IlcMemory:
             if now < best_e[w]:
                 best_e[w] = now
                 best_u[idx] = big_u[idx]
+                best_big_e[idx] = big_e[idx]
             elif now > GUARD_GROWTH * max(best_e[w], floor):
                 out.append(w)
-        return best_e, best_u, out
+        return best_e, best_u, best_big_e, out
 
     def _forget_best(self) -> None:
         self._guard_best_e = np.full(len(self._guard_windows), np.inf)
         self._guard_best_u = np.zeros(self._guard_gain.shape[0], dtype=complex)
+        self._guard_best_big_e = np.zeros(self._guard_gain.shape[0], dtype=complex)
 
     def forget_step(self) -> None:
         """An iteration was not learned from (the loop may have changed: an oscillation's verdict, a re-entry):
@@ -626,11 +672,11 @@ class IlcMemory:
         self._evidence = None
         self._forget_best()
 
-    def guard_cut(self) -> list[tuple[float, float]]:
-        """ilc.divergence_guard: (window's lower edge Hz, its learning gain) of every window learning with less than
-        its full gain (a window where the learning made the error grow)."""
-        return [(GUARD_EDGES[w], float(self._guard_gain[idx[0]])) for w, idx in enumerate(self._guard_windows)
-                if idx.size and self._guard_gain[idx[0]] < 1.0]
+    def guard_cut(self) -> list[tuple[float, float, complex]]:
+        """ilc.divergence_guard: (window's lower edge Hz, its learning gain, the rig's ratio to the model measured
+        there) of every window learning with less than its full gain (where the learning made the error grow)."""
+        return [(GUARD_EDGES[w], float(self._guard_gain[idx[0]]), complex(self._guard_ratio[w]))
+                for w, idx in enumerate(self._guard_windows) if idx.size and self._guard_gain[idx[0]] < 1.0]
 
     def measured_phase(self) -> list[tuple[float, float]]:
         """(band centre Hz, phase of the rig's T over the model's, deg) per band, as the learning uses it."""
@@ -649,8 +695,9 @@ class IlcMemory:
         guard = getattr(new, "guard", None)
         if guard is not None:
             new.guard = None                  # not kept with the signal (persistence, the bank of paths)
-            self._guard_best_e, self._guard_best_u, self._guard_gain = guard[0], guard[1], guard[2]
-            self.guard_rollbacks += guard[3]
+            (self._guard_best_e, self._guard_best_u, self._guard_best_big_e, self._guard_gain,
+             self._guard_ratio) = guard[:5]
+            self.guard_rollbacks += guard[5]
         ev, acc = getattr(new, "evidence", None), getattr(new, "adapt", None)
         if acc is not None:
             new.evidence = new.adapt = None   # not kept with the signal (persistence, the bank of paths)
@@ -675,6 +722,7 @@ class IlcMemory:
         self._drop_transition()
         self._forget_phase()                  # start over: what was measured on the way goes too
         self._guard_gain = np.ones(self._guard_gain.shape[0])
+        self._guard_ratio = np.ones(len(self._guard_windows), dtype=complex)
         self._forget_best()
         self.u = [0.0] * self.n
         self.iterations = 0

@@ -246,10 +246,11 @@ SPECS: tuple[Spec, ...] = (
        node="controller", live=True),
     _s("ilc.divergence_guard", True, "ilc.law model: check the learning's effect per third-octave window (50 Hz - "
        "1.6 kHz) at every update; where the error grew to more than x3 rms the lowest seen there (and above 1 nm), "
-       "the learned signal there goes back to the one of that lowest error and the learning there keeps x0.25 "
-       "its gain (down to 1/64): a loop that answers the learned signal several times more than the model (near "
-       "its stability limit: two samples of delay where the model has one) diverges there otherwise (ilc.py; "
-       "false = every update kept as computed)", node="controller", live=True),
+       "the learned signal there goes back to the one of that lowest error, the rig's ratio to the model there is "
+       "measured from that growth and learned through, with x0.25 the gain (down to 1/64): a loop that answers "
+       "the learned signal several times more than the model (near its stability limit: two samples of delay "
+       "where the model has one) diverges there otherwise (ilc.py; false = every update kept as computed)",
+       node="controller", live=True),
     _s("notch.freq_hz", [0.0], "notches in the command path at these frequencies, Hz (below Nyquist: a mode above "
        "it is notched where it aliases; 0 = none); all 0: from ident.resonance_hz", 0.0, 1e5, node="controller"),
     _s("notch.zeta", [0.0], "damping of each notch's zeros (the mode's own zeta: the notch cancels its peak)",

@@ -39,6 +39,7 @@ runs, so both give the same numbers):
 # room).
 from __future__ import annotations
 
+import cmath
 import math
 import sys
 import time
@@ -793,7 +794,9 @@ class ControllerNode(LifecycleNode):
         if ilc is not None and ilc.law == "model" and ilc.divergence_guard:
             # ilc.divergence_guard: where the learning made the error grow, and the gain it learns with there since
             values["ilc_rollbacks"] = ilc.guard_rollbacks
-            values["ilc_gain_cut"] = " ".join(f"{hz:.0f}Hz:x{g:.3g}" for hz, g in ilc.guard_cut()) or "-"
+            values["ilc_gain_cut"] = " ".join(
+                f"{hz:.0f}Hz:x{g:.3g}(rig {abs(r):.2g}x{math.degrees(cmath.phase(r)):+.0f}deg)"
+                for hz, g, r in ilc.guard_cut()) or "-"
         self._log_oscillations(c)
         if c.osc is not None:       # issue 13: the oscillation guard, and what it changed on this rig
             values.update(oscillations=c.oscillation_count, gain_scale=f"{c.gain_scale:.4g}",

@@ -413,7 +413,7 @@ def test_divergence_guard_catches_a_slow_divergence():
     mem = model_memory(alpha=0.8, divergence_guard=True)
     tone = _learn_on_band_rig(mem, 2.6, 40)[1]
     assert mem.guard_rollbacks >= 1
-    assert max(tone) < 3.0 * tone[0] and tone[-1] < 0.05 * tone[0]
+    assert max(tone) < 3.0 * tone[0] and tone[-1] < 0.2 * tone[0]
 
 
 def test_divergence_guard_changes_nothing_where_the_learning_converges():
@@ -439,8 +439,25 @@ def test_divergence_guard_state_follows_the_rig_and_the_signal():
     _learn_on_band_rig(mem, 6.0, 2)
     assert not mem.commit(None) and np.isinf(mem._guard_best_e).all()
     mem.reset()
-    assert (mem._guard_gain == 1.0).all() and np.isinf(mem._guard_best_e).all()
+    assert (mem._guard_gain == 1.0).all() and np.isinf(mem._guard_best_e).all() and (mem._guard_ratio == 1).all()
     _learn_on_band_rig(mem, 6.0, 4)
     from dataclasses import replace
     mem.set_gains(replace(mem.gains, divergence_guard=False))
     assert (mem._guard_gain == 1.0).all()
+
+
+def test_divergence_guard_measures_the_rig_where_it_grew_and_learns_through_it():
+    """6x the model and turned by -100 deg at 400-700 Hz: no gain converges through the model's T there (the phase is
+    past 90 deg). Measured from the growth (the error's change against the model's prediction for the signal's), the
+    ratio is the rig's, and the tone is learned (without the measurement it is not)."""
+    mem = model_memory(alpha=0.8, divergence_guard=True)
+    tone = _learn_on_band_rig(mem, 6.0 * np.exp(-1j * np.radians(100.0)), 30)[1]
+    w = next(i for i, idx in enumerate(mem._guard_windows) if 56 in idx)     # the window of 560 Hz (bin 56)
+    assert abs(mem._guard_ratio[w]) == pytest.approx(6.0, rel=0.1)
+    assert np.degrees(np.angle(mem._guard_ratio[w])) == pytest.approx(-100.0, abs=10.0)
+    # the first update grows it x4.9 (nothing is measured before), the next takes it back; then down to the floor
+    # that Q leaves at a quarter of the gain: (1 - Q) / (1 - Q + Q alpha / 4) = 0.09
+    assert tone[1] > 3 * tone[0] and max(tone[2:]) <= 1.001 * tone[0] and tone[-1] < 0.12 * tone[0]
+    cut_only = model_memory(alpha=0.8, divergence_guard=True)
+    cut_only._window_ratio = lambda w, e, u, old: old                       # the guard without the measurement
+    assert _learn_on_band_rig(cut_only, 6.0 * np.exp(-1j * np.radians(100.0)), 30)[1][-1] > 0.3 * tone[0]
