@@ -48,7 +48,7 @@ diverged), so the guard judges by the outcome: per third-octave window, once the
 lowest it had there (above 1 nm), the signal there goes back to the one of that lowest error, the rig's ratio
 to the model there is measured from that growth (the change of the error since its lowest against the model's
 prediction for the change of the signal: a measurement with the signal in it), and the window learns through
-T times that ratio, with a quarter of its gain, from then on.  The figures: README, Robustness.
+T times that ratio, with half its gain, from then on.  The figures: README, Robustness.
 """
 from __future__ import annotations
 
@@ -87,8 +87,10 @@ GUARD_GROWTH = 9.0
 #: ... the lowest taken as at least this rms (m): a window that held next to nothing (leakage of its neighbours'
 #: learning, 0.01 nm) counts as grown only past x3 this
 GUARD_FLOOR = 1e-9
-#: the learning gain of a window where an update made the error grow is multiplied by this, down to GUARD_MIN_GAIN
-GUARD_CUT = 0.25
+#: the learning gain of a window where the learning made the error grow is multiplied by this, down to GUARD_MIN_GAIN
+#: (0.25: the combination mode 2 kHz + b -20 % + delay 2 9.24 nm at iteration 10, delay 2 3.43; 0.5: 7.80, 3.18; 1,
+#: the measured ratio alone: 14.94, 4.11)
+GUARD_CUT = 0.5
 GUARD_MIN_GAIN = 1.0 / 64.0
 #: the rig's ratio to the model measured in a window where the learning grew is taken within these magnitudes
 GUARD_RATIO = (0.25, 16.0)

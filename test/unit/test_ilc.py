@@ -387,8 +387,8 @@ def _learn_on_band_rig(mem, ratio, iterations, lo=400.0, hi=700.0, noise=0.0, se
 
 def test_divergence_guard_takes_back_what_made_a_window_grow():
     """A rig answering the learned signal 6x the model at 400-700 Hz: |1 - 0.8 x 6| = 3.8, the learning there grows
-    x3.8 per update without the guard; with it the window goes back to its best signal and learns with a quarter,
-    then a sixteenth of the gain (|1 - 0.8 x 6 / 16| = 0.7: it converges), while 140 Hz learns as on an exact rig
+    x3.8 per update without the guard; with it the window goes back to its best signal and learns through the ratio
+    measured from that growth, at half the gain, while 140 Hz learns as on an exact rig
     (to the switching transient's removal, which spans the bins)."""
     plain_rms, plain_tone = _learn_on_band_rig(model_memory(alpha=0.8), 6.0, 12)
     assert plain_tone[-1] > 100 * plain_tone[0]                   # diverges without the guard
@@ -406,7 +406,7 @@ def test_divergence_guard_takes_back_what_made_a_window_grow():
 
 def test_divergence_guard_catches_a_slow_divergence():
     """2.6x the model: the 560 Hz tone grows ~x1.05 per update (x38 over 40 without the guard), never x3 in one;
-    the lowest error seen is the reference, so it is caught at x3 of that, and learned with a quarter of the gain
+    the lowest error seen is the reference, so it is caught at x3 of that, and learned with half the gain
     after."""
     plain = _learn_on_band_rig(model_memory(alpha=0.8), 2.6, 40)[1]
     assert plain[-1] > 30 * plain[0]
@@ -456,8 +456,8 @@ def test_divergence_guard_measures_the_rig_where_it_grew_and_learns_through_it()
     assert abs(mem._guard_ratio[w]) == pytest.approx(6.0, rel=0.1)
     assert np.degrees(np.angle(mem._guard_ratio[w])) == pytest.approx(-100.0, abs=10.0)
     # the first update grows it x4.9 (nothing is measured before), the next takes it back; then down to the floor
-    # that Q leaves at a quarter of the gain: (1 - Q) / (1 - Q + Q alpha / 4) = 0.09
-    assert tone[1] > 3 * tone[0] and max(tone[2:]) <= 1.001 * tone[0] and tone[-1] < 0.12 * tone[0]
+    # that Q leaves at half the gain: (1 - Q) / (1 - Q + Q alpha / 2) = 0.049
+    assert tone[1] > 3 * tone[0] and max(tone[2:]) <= 1.001 * tone[0] and tone[-1] < 0.06 * tone[0]
     cut_only = model_memory(alpha=0.8, divergence_guard=True)
     cut_only._window_ratio = lambda w, e, u, old: old                       # the guard without the measurement
     assert _learn_on_band_rig(cut_only, 6.0 * np.exp(-1j * np.radians(100.0)), 30)[1][-1] > 0.3 * tone[0]
