@@ -167,7 +167,6 @@ class RealtimeConfig(View):
     mlock: bool = _p("realtime.mlock")
     preroll_samples: int = _p("realtime.preroll_samples")
     ilc_worker: bool = _p("realtime.ilc_worker")
-    slow_policy: str = _p("realtime.slow_policy")
 
 
 @dataclass(frozen=True)

@@ -321,11 +321,6 @@ SPECS: tuple[Spec, ...] = (
     _s("realtime.cpu", -1, "real-time loop: pin the hot thread, and the slow thread beside it at a lower priority, "
        "to this CPU (-1: the last CPU the process may use; -2: no affinity, both threads float: measured 3x "
        "the missing samples, README Real time)", -2, 1023, node="controller"),
-    _s("realtime.slow_policy", "fifo", "real-time loop: how the slow thread (executor, ILC update) runs beside the "
-       "hot one: fifo = SCHED_FIFO 10 below realtime.priority (its time counts against the kernel's RT throttle, "
-       "kernel.sched_rt_runtime_us: past it every FIFO thread of the CPU stops ~50 ms); other = SCHED_OTHER at "
-       "nice -20 (not throttled; other processes' threads may run before it while the hot one waits for the GIL; "
-       "nice refused without CAP_SYS_NICE: logged)", choices=("fifo", "other"), node="controller"),
     _s("realtime.preroll_samples", 300, "real-time loop with the simulator: its first this many samples are paced "
        "by the controller's answers, then the sample clock runs (the hot path's first calls are cold: 100-400 us; "
        "README Real time); 0 = the clock from sample 0", 0, 100000, node="controller"),

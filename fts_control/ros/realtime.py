@@ -70,9 +70,6 @@ SWITCH_INTERVAL = 5e-5
 #: the slow thread's executor wait, s (a job wakes it at once through a guard condition; each wait costs
 #: ~0.3 ms of Python that competes for the GIL, so it is not shorter)
 SLOW_WAIT = 0.1
-#: realtime.slow_policy other: the slow thread's nice (the highest CFS weight: other processes' threads on its CPU
-#: get ~1 % of the time the hot one leaves)
-SLOW_NICE = -20
 MCL_CURRENT, MCL_FUTURE = 1, 2
 DEBUG: list | None = [] if os.environ.get("FTS_RT_DEBUG") else None   # (kind, what, t, dt): FTS_RT_DEBUG=1
 #: the controller's drain of ``iteration_boundary`` / ``active_tool_path`` in the loop (the composed supervisor's
@@ -263,11 +260,10 @@ class SlowThread(threading.Thread):
     """The executor and the hot path's jobs, off the hot thread (see the module)."""
 
     def __init__(self, executor, lock: threading.Lock, errors, wake_node, priority: int = 0,
-                 cpus: set[int] | None = None, log: Callable[[str], None] = print, nice: int | None = None) -> None:
-        """``priority`` > 0: SCHED_FIFO at it; else ``nice`` (not None): SCHED_OTHER at that nice value."""
+                 cpus: set[int] | None = None, log: Callable[[str], None] = print) -> None:
         super().__init__(name="fts_slow", daemon=True)
         self.executor, self.lock, self.errors = executor, lock, errors
-        self.priority, self.cpus, self.log, self.nice = priority, cpus, log, nice
+        self.priority, self.cpus, self.log = priority, cpus, log
         self._jobs: deque = deque()
         self._stop_flag = False
         self._wake = wake_node.create_guard_condition(lambda: None)
@@ -301,13 +297,6 @@ class SlowThread(threading.Thread):
             from types import SimpleNamespace
             self.applied = os_setup(SimpleNamespace(priority=cfg_prio, cpu=-1, mlock=False), self.log,
                                     priority=cfg_prio, cpus=self.cpus, mlock=False)
-        if cfg_prio <= 0 and self.nice is not None:
-            try:
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)   # (Linux: this thread)
-                self.applied["nice"] = self.nice
-            except (OSError, AttributeError) as exc:
-                self.log(f"realtime: nice {self.nice} for the slow thread refused ({exc}; needs CAP_SYS_NICE): "
-                         "other processes share its CPU time while the hot thread waits for the GIL")
         try:
             while not self._stop_flag and self.executor.context.ok():
                 self._run_jobs()
@@ -420,10 +409,8 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     hot_cpus = hot_cpu(cfg)
     stock, executor = executor, take_over(executor, log)    # its wait pass: little Python (lean_executor.py)
     # the slow thread on the hot thread's CPU, below it: it runs only while the hot one sleeps (see hot_cpu)
-    fifo_slow = cfg.slow_policy == "fifo"
-    slow = SlowThread(executor, lock, errors, ctl,
-                      priority=max(cfg.priority - 10, 1) if cfg.priority and fifo_slow else 0,
-                      cpus=hot_cpus, log=log, nice=None if fifo_slow else SLOW_NICE)
+    slow = SlowThread(executor, lock, errors, ctl, priority=max(cfg.priority - 10, 1) if cfg.priority else 0,
+                      cpus=hot_cpus, log=log)
     for node, attr in ((sim, "pub_enc"), (sim, "pub_spindle"), (sim, "pub_clock"), (ctl, "pub_cmd"),
                        (ctl, "pub_state")):
         pub = getattr(node, attr, None)
@@ -473,7 +460,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     # the kernel's RT throttle (per CPU) minus a margin, against the FIFO time of both threads on the hot CPU: with
     # the hot thread's alone, the slow one's share beside it took the CPU past the throttle (a 50 ms stop, 2026-12-23)
     governor = DutyGovernor(cfg.spin_time, None if share is None or not applied["fifo"] else share - 0.1,
-                            cpu_clock=_both_threads_cpu(slow) if hot_cpus and fifo_slow else time.thread_time)
+                            cpu_clock=_both_threads_cpu(slow) if hot_cpus else time.thread_time)
     loop_errors = 0
     seen_boundaries = core.boundaries if core is not None else 0
     work = array("d", bytes(8 * WORK_LOG))   # host time of each service call (the per-sample cost), first samples
