@@ -104,6 +104,10 @@ class FtsPlant:
         self._gu = [float(v) for v in gam[:, 0]]
         self._gd = [float(v) for v in gam[:, 1]]
         self.n = a.shape[0]
+        # the same numbers row by row as plain tuples: apply() reads them without nested indexing (the 4-state
+        # update was ~6 of the plant's ~13 us a sample in the real-time loop; the arithmetic, and so every
+        # figure, is the same to the last bit: the same products summed in the same order)
+        self._rows = tuple(tuple(self._phi[i]) + (self._gu[i], self._gd[i]) for i in range(self.n))
         self.x = [0.0] * self.n
 
         self.hyst = BoucWen.from_config(hyst) if hyst.enabled else None
@@ -176,15 +180,18 @@ class FtsPlant:
             u = self.hyst.step(u)
         sp = self.spindle
         accel = -self.disturbance.force(self.k * self.ts, sp.theta) / self.mass
-        x = self.x
-        phi, gu, gd = self._phi, self._gu, self._gd
         if self.n == 4:
-            x0, x1, x2, x3 = x
-            self.x = [phi[i][0] * x0 + phi[i][1] * x1 + phi[i][2] * x2 + phi[i][3] * x3
-                      + gu[i] * u + gd[i] * accel for i in range(4)]
+            x0, x1, x2, x3 = self.x
+            (a0, a1, a2, a3, ag, ad), (b0, b1, b2, b3, bg, bd), (c0, c1, c2, c3, cg, cd), \
+                (d0, d1, d2, d3, dg, dd) = self._rows
+            self.x = [a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + ag * u + ad * accel,
+                      b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3 + bg * u + bd * accel,
+                      c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + cg * u + cd * accel,
+                      d0 * x0 + d1 * x1 + d2 * x2 + d3 * x3 + dg * u + dd * accel]
         else:
-            x0, x1 = x
-            self.x = [phi[0][0] * x0 + phi[0][1] * x1 + gu[0] * u + gd[0] * accel,
-                      phi[1][0] * x0 + phi[1][1] * x1 + gu[1] * u + gd[1] * accel]
+            x0, x1 = self.x
+            (a0, a1, ag, ad), (b0, b1, bg, bd) = self._rows
+            self.x = [a0 * x0 + a1 * x1 + ag * u + ad * accel,
+                      b0 * x0 + b1 * x1 + bg * u + bd * accel]
         self.k += 1
         sp.advance_to(self.k * self.ts)
