@@ -145,18 +145,31 @@ class DutyGovernor:
     the wall time: above ``budget`` it halves the spin (a sample may then wake a few tens of us late:
     a late command, marked, not a 50 ms blackout); below ``budget`` - 0.05 it restores it gradually.
     ``budget`` None (no throttle): the spin is left alone.
+
+    ``yield_slow`` (the slow thread's :meth:`SlowThread.set_fifo`): the spin is not all.  The slow thread, FIFO
+    beside the hot one, fills every microsecond the hot one leaves while it has work, so a long job (the
+    supervisor's end of an iteration, the first update: 20-170 ms of wall time) kept both at 98-100 % of the CPU
+    with the spin cut to 0, and the kernel stopped both for 45 ms (traced 2026-12-24: 0.66 s at a duty of
+    0.98-1.0 before the stop).  Over budget with the spin already cut below a tenth, the slow thread leaves
+    SCHED_FIFO (``yield_slow(False)``: its time then no longer counts against the throttle, and ``cpu_clock``
+    must count only what does); below ``budget`` - 0.05 it comes back (``yield_slow(True)``).
     """
 
-    __slots__ = ("spin_max", "spin", "budget", "window", "_t", "_cpu", "_clock", "_cpu_clock", "cuts")
+    __slots__ = ("spin_max", "spin", "budget", "window", "_t", "_cpu", "_clock", "_cpu_clock", "cuts",
+                 "_yield_slow", "slow_fifo", "slow_yields")
 
     def __init__(self, spin: float, budget: float | None, window: float = 0.1,
                  clock: Callable[[], float] = time.monotonic,
-                 cpu_clock: Callable[[], float] = time.thread_time) -> None:
+                 cpu_clock: Callable[[], float] = time.thread_time,
+                 yield_slow: Callable[[bool], bool] | None = None) -> None:
         self.spin_max = self.spin = float(spin)
         self.budget, self.window = budget, float(window)
         self._clock, self._cpu_clock = clock, cpu_clock
         self._t, self._cpu = clock(), cpu_clock()
         self.cuts = 0
+        self._yield_slow = yield_slow
+        self.slow_fifo = True            # the slow thread is SCHED_FIFO (its time counts: see cpu_clock)
+        self.slow_yields = 0             # windows in which the slow thread was taken off SCHED_FIFO
 
     def update(self) -> float:
         """The spin to use now (call once a sample; looks at the clocks once a window)."""
@@ -170,10 +183,17 @@ class DutyGovernor:
         duty = (cpu - self._cpu) / dt
         self._t, self._cpu = t, cpu
         if duty > self.budget:
+            if self.spin < 0.1 * self.spin_max and self.slow_fifo and self._yield_slow is not None:
+                if self._yield_slow(False):
+                    self.slow_fifo = False
+                    self.slow_yields += 1
             self.spin *= 0.5
             self.cuts += 1
-        elif duty < self.budget - 0.05 and self.spin < self.spin_max:
-            self.spin = min(self.spin_max, self.spin + 0.1 * self.spin_max)
+        elif duty < self.budget - 0.05:
+            if not self.slow_fifo and self._yield_slow is not None and self._yield_slow(True):
+                self.slow_fifo = True
+            elif self.spin < self.spin_max:
+                self.spin = min(self.spin_max, self.spin + 0.1 * self.spin_max)
         return self.spin
 
 
@@ -276,6 +296,7 @@ class SlowThread(threading.Thread):
         #: set after the first executor pass (the loop starts the drive then: that pass's Python is not on a sample)
         self.settled = threading.Event()
         self.in_wait = False                 # inside the executor's wait (idle() looks)
+        self.fifo_now = True                 # (set_fifo: whether its time counts against the RT throttle)
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on this thread soon (from the hot thread: an append and a trigger)."""
@@ -290,6 +311,21 @@ class SlowThread(threading.Thread):
         self._stop_flag = True
         self._wake.trigger()
         self.join(timeout)
+
+    def set_fifo(self, on: bool) -> bool:
+        """SCHED_FIFO at its priority (``on``) or SCHED_OTHER (from another thread: the governor's); True if done."""
+        tid = self.native_id
+        if tid is None or self.priority <= 0 or not self.applied.get("fifo"):
+            return False
+        try:
+            if on:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
+            else:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, AttributeError):
+            return False
+        self.fifo_now = on
+        return True
 
     def run(self) -> None:
         cfg_prio = self.priority
@@ -359,13 +395,22 @@ class SlowThread(threading.Thread):
 
 
 def _both_threads_cpu(slow: threading.Thread) -> Callable[[], float]:
-    """CPU seconds of the calling (hot) thread plus the slow thread's (its clock from ``pthread_getcpuclockid``)."""
+    """CPU seconds of the calling (hot) thread plus the slow thread's (its clock from ``pthread_getcpuclockid``)
+    while that one is SCHED_FIFO (``slow.fifo_now``): the time the kernel's RT throttle counts."""
     try:
         clk = time.pthread_getcpuclockid(slow.ident)
         time.clock_gettime(clk)
     except (OSError, AttributeError, TypeError):
         return time.thread_time
-    return lambda: time.thread_time() + time.clock_gettime(clk)
+    acc = [0.0, time.clock_gettime(clk)]         # slow thread's FIFO seconds so far, its clock at the last read
+
+    def cpu() -> float:
+        now = time.clock_gettime(clk)
+        if getattr(slow, "fifo_now", True):
+            acc[0] += now - acc[1]
+        acc[1] = now
+        return time.thread_time() + acc[0]
+    return cpu
 
 
 def _collect_young() -> None:
@@ -460,7 +505,8 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     # the kernel's RT throttle (per CPU) minus a margin, against the FIFO time of both threads on the hot CPU: with
     # the hot thread's alone, the slow one's share beside it took the CPU past the throttle (a 50 ms stop, 2026-12-23)
     governor = DutyGovernor(cfg.spin_time, None if share is None or not applied["fifo"] else share - 0.1,
-                            cpu_clock=_both_threads_cpu(slow) if hot_cpus else time.thread_time)
+                            cpu_clock=_both_threads_cpu(slow) if hot_cpus else time.thread_time,
+                            yield_slow=slow.set_fifo if hot_cpus else None)
     loop_errors = 0
     seen_boundaries = core.boundaries if core is not None else 0
     work = array("d", bytes(8 * WORK_LOG))   # host time of each service call (the per-sample cost), first samples
@@ -544,4 +590,5 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             "controller_faults": ctl.safe.faults if ctl.safe is not None else 0,
             "fault_reason": ctl.safe.fault_reason if ctl.safe is not None else "",
             "ilc_swap_samples_max": core.swap_samples_max if core is not None else 0,
-            "rt_throttle": share, "spin_cuts": governor.cuts, "spin_us_end": governor.spin * 1e6}
+            "rt_throttle": share, "spin_cuts": governor.cuts, "spin_us_end": governor.spin * 1e6,
+            "slow_yields": governor.slow_yields}

@@ -234,6 +234,40 @@ def test_duty_governor_cuts_the_spin_above_the_rt_budget_and_restores_it_below()
     assert none.update() == 40e-6                   # no throttle (sched_rt_runtime_us -1): the spin stays
 
 
+def test_duty_governor_takes_the_slow_thread_off_fifo_when_the_spin_is_not_enough():
+    """Traced 2026-12-24: the slow thread, FIFO beside the hot one, kept both at a duty of 0.98-1.0 for 0.66 s with
+    the spin cut to 0, and the kernel's RT throttle stopped them 45 ms.  Over budget with the spin below a tenth,
+    the governor takes the slow thread off SCHED_FIFO; under budget - 0.05 it gives it back, then the spin."""
+    from fts_control.ros.realtime import DutyGovernor
+    t, cpu, calls = [0.0], [0.0], []
+
+    def yield_slow(on):
+        calls.append(on)
+        return True
+    g = DutyGovernor(40e-6, 0.85, window=0.09, clock=lambda: t[0], cpu_clock=lambda: cpu[0], yield_slow=yield_slow)
+
+    def run(duty, windows):
+        for _ in range(windows):
+            t[0] += 0.1
+            cpu[0] += 0.1 * duty
+            g.update()
+    run(1.0, 4)
+    assert g.spin == 2.5e-6 and calls == [] and g.slow_fifo    # the spin first: 40 -> 20 -> 10 -> 5 -> 2.5 us
+    run(1.0, 1)
+    assert calls == [False] and not g.slow_fifo and g.slow_yields == 1
+    run(1.0, 3)
+    assert calls == [False]                                    # once off, not asked again
+    run(0.7, 1)
+    assert calls == [False, True] and g.slow_fifo and g.spin < 4e-6   # back first, the spin after
+    run(0.7, 20)
+    assert g.spin == 40e-6 and calls == [False, True]
+    refused = DutyGovernor(40e-6, 0.85, window=0.09, clock=lambda: t[0], cpu_clock=lambda: cpu[0],
+                           yield_slow=lambda on: False)             # (not permitted: nothing changes but the spin)
+    g = refused
+    run(1.0, 8)
+    assert refused.slow_fifo and refused.slow_yields == 0 and refused.spin < 1e-6
+
+
 def test_os_setup_logs_each_refusal(monkeypatch):
     from types import SimpleNamespace
 
