@@ -207,17 +207,27 @@ def test_clock_line_starts_again_for_a_new_stream_and_after_a_reset():
     assert got == pytest.approx(105.0 + 99e-4, abs=1e-9)
 
 
-def test_duty_governor_cuts_the_spin_above_the_rt_budget_and_restores_it_below():
-    """The kernel stops a FIFO thread busy > 95 % of a second for ~50 ms: the spin is what the loop can give up."""
-    from fts_control.ros.realtime import DutyGovernor
+def _clocks():
+    """Wall and CPU clocks a test moves by hand, and ``run(governor, duty, windows)``: 0.1 s windows at that duty,
+    the governor looking once a window."""
     t, cpu = [0.0], [0.0]
-    g = DutyGovernor(40e-6, 0.85, window=0.09, clock=lambda: t[0], cpu_clock=lambda: cpu[0])
 
-    def run(duty, windows):
+    def run(governor, duty, windows):
         for _ in range(windows):
             t[0] += 0.1
             cpu[0] += 0.1 * duty
-            g.update()
+            governor.update()
+    return t, cpu, run
+
+
+def test_duty_governor_cuts_the_spin_above_the_rt_budget_and_restores_it_below():
+    """The kernel stops a FIFO thread busy > 95 % of a second for ~50 ms: the spin is what the loop can give up."""
+    from fts_control.ros.realtime import DutyGovernor
+    t, cpu, feed = _clocks()
+    g = DutyGovernor(40e-6, 0.85, window=0.09, clock=lambda: t[0], cpu_clock=lambda: cpu[0])
+
+    def run(duty, windows):
+        feed(g, duty, windows)
     run(0.5, 3)
     assert g.spin == 40e-6 and g.cuts == 0          # under the budget: untouched
     run(0.95, 1)
@@ -239,7 +249,8 @@ def test_duty_governor_takes_the_slow_thread_off_fifo_when_the_spin_is_not_enoug
     the spin cut to 0, and the kernel's RT throttle stopped them 45 ms.  Over budget with the spin below a tenth,
     the governor takes the slow thread off SCHED_FIFO; under budget - 0.05 it gives it back, then the spin."""
     from fts_control.ros.realtime import DutyGovernor
-    t, cpu, calls = [0.0], [0.0], []
+    t, cpu, feed = _clocks()
+    calls = []
 
     def yield_slow(on):
         calls.append(on)
@@ -247,10 +258,7 @@ def test_duty_governor_takes_the_slow_thread_off_fifo_when_the_spin_is_not_enoug
     g = DutyGovernor(40e-6, 0.85, window=0.09, clock=lambda: t[0], cpu_clock=lambda: cpu[0], yield_slow=yield_slow)
 
     def run(duty, windows):
-        for _ in range(windows):
-            t[0] += 0.1
-            cpu[0] += 0.1 * duty
-            g.update()
+        feed(g, duty, windows)
     run(1.0, 4)
     assert g.spin == 2.5e-6 and calls == [] and g.slow_fifo    # the spin first: 40 -> 20 -> 10 -> 5 -> 2.5 us
     run(1.0, 1)
@@ -263,8 +271,7 @@ def test_duty_governor_takes_the_slow_thread_off_fifo_when_the_spin_is_not_enoug
     assert g.spin == 40e-6 and calls == [False, True]
     refused = DutyGovernor(40e-6, 0.85, window=0.09, clock=lambda: t[0], cpu_clock=lambda: cpu[0],
                            yield_slow=lambda on: False)             # (not permitted: nothing changes but the spin)
-    g = refused
-    run(1.0, 8)
+    feed(refused, 1.0, 8)
     assert refused.slow_fifo and refused.slow_yields == 0 and refused.spin < 1e-6
 
 
