@@ -58,6 +58,7 @@ from ..core.controller import Controller
 from ..core.guard import SourceFilter
 from ..core.safety import SafeController
 from . import from_node, guards, inline_loop, message_info, parameters, path_worker, process, qos, spindle_input, stamps
+from .node_log import FastLog
 from .realtime_timing import TIMING_KEYS, ClockLine, TimingLog, summarize
 from .wire import JointStateWire, decode
 
@@ -66,7 +67,7 @@ ROLES = P.roles("controller")   # its own parameters and the shared ones (core.p
 NO_SAMPLE_WARN_S = 5.0
 
 
-class ControllerNode(LifecycleNode):
+class ControllerNode(FastLog, LifecycleNode):
     def __init__(self, name: str = "controller", namespace: str = "", **kw: Any) -> None:
         super().__init__(name, namespace=namespace, **kw)
         guards.refuse_invalid_transitions(self)      # an invalid transition is refused, never raised
@@ -442,8 +443,8 @@ class ControllerNode(LifecycleNode):
             if self.saver is not None:
                 u_ilc, eta_hat = core.learned_signal()
                 self.saver.submit(u_ilc, eta_hat, core.learned + self.loaded_iterations, core.path.fingerprint)
-        if self.samples % self.state_div == 0:
-            self._publish_state(t_ns)
+        if self.samples % self.state_div == 0 and getattr(self.pub_state, "open", True):
+            self._publish_state(t_ns)                # (built only for a reader: ~30 us, see realtime.GatedPublisher)
 
     def _note_latency(self, t_ns: int, t_in: float) -> None:
         """Issue 12: the command's latency from its sample's latch (the drive's, or the clock line's estimate);

@@ -41,10 +41,11 @@ counted at the DAC), ``~/stop`` and its parameters on the ordinary executor.  Th
 * :meth:`Drive.next_latch` - host ``time.monotonic()`` of the next latch (the loop waits for it);
 * :meth:`Drive.service` - at or after a latch: apply the command (or hold the last one), latch
   the sample(s) whose time has come and deliver each to the sinks (:meth:`Drive.connect`);
-* the sinks: ``on_spindle(msg)`` and ``on_sample(t_ns, values)`` of the controller (and of a composed
-  supervisor, called after the controller's answer), and the ``latched_at`` time of the sample; by call the
-  numbers go, not the topic's bytes (packing and unpacking them cost the loop ~10 us a sample, 2026-12-23);
-  the topics get the bytes while they have a reader;
+* the sinks: ``on_spindle(theta, omega, t_ns)`` and ``on_sample(t_ns, values)`` of the controller (and of a
+  composed supervisor, called after the controller's answer), and the ``latched_at`` time of the sample; by call
+  the numbers go, not the topic's bytes or messages (packing and unpacking them cost the loop ~10 us a sample,
+  2026-12-23; a phase message read back by two readers ~10 us more every 50th sample, 2026-12-24); the topics
+  get the bytes while they have a reader;
 * :meth:`Drive.on_command` - the controller's command, ``(t_ns, u)`` (the ``command`` topic's numbers).
 
 :class:`SimulatedDrive` is the simulator node behind this seam (``test/system/test_realtime_cell.py``
@@ -64,8 +65,9 @@ class Drive(Protocol):
 
     def connect(self, on_spindle: list[Callable], on_encoder: Callable[[int, tuple], None],
                 after: list[Callable[[int, tuple], None]], set_latched: Callable[[float], None]) -> None:
-        """Deliver every latched sample: ``set_latched(t)`` (host time of the latch), the spindle message to
-        each of ``on_spindle`` when one is due, the encoder sample ``(stamp ns, values)`` to ``on_encoder``
+        """Deliver every latched sample: ``set_latched(t)`` (host time of the latch), the spindle phase
+        ``(theta rad, omega rad/s, stamp ns)`` to each of ``on_spindle`` when one is due (the ``spindle`` message's
+        numbers), the encoder sample ``(stamp ns, values)`` to ``on_encoder``
         (the controller's ``on_sample``: its command comes back through :meth:`on_command` within the call),
         then to each of ``after``.  ``values`` are the ``encoder`` message's numbers (position, then effort)."""
 

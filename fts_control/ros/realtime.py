@@ -254,6 +254,32 @@ class DirectSubscription:
         return 1                          # the drive, in this process
 
 
+class AfterCommand:
+    """The composed supervisor's two sinks, both served after the controller's command: the phase that came with
+    a sample is kept (:meth:`phase`) and given to the supervisor just before that sample (:meth:`sample`).
+
+    The supervisor sees the same phase, then the same sample, as before; only the controller's phase update stays
+    in front of the command.  Both trackers' updates in front of it made every 50th sample (the phase period)
+    ~50 us longer, ~100 us in all: a late command each time, 2 % of the samples (2026-12-24).
+    """
+
+    __slots__ = ("_pending", "_on_phase", "_on_sample")
+
+    def __init__(self, on_phase: Callable[[float, float, int], Any], on_sample: Callable[[int, tuple], Any]) -> None:
+        self._pending: tuple[float, float, int] | None = None
+        self._on_phase, self._on_sample = on_phase, on_sample
+
+    def phase(self, theta: float, omega: float, t_ns: int) -> None:
+        self._pending = (theta, omega, t_ns)
+
+    def sample(self, t_ns: int, values: tuple) -> None:
+        p = self._pending
+        if p is not None:
+            self._pending = None
+            self._on_phase(*p)
+        self._on_sample(t_ns, values)
+
+
 class GatedPublisher:
     """A per-sample publisher that publishes only while the topic has a reader (the slow thread looks every
     :data:`GATE_PERIOD`): a publish to no reader still costs the hot path ~10 us here.  An outside reader that
@@ -448,7 +474,8 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
         ctl.latched_at = t
     def ctl_sample(t_ns: int, values: tuple) -> None:
         ctl.on_sample(t_ns, values[0])
-    drive.connect([ctl.spindle.on_message, sup.on_spindle], ctl_sample, [sup.on_sample], set_latched)
+    sup_after = AfterCommand(sup.spindle.on_phase, sup.on_sample)
+    drive.connect([ctl.spindle.on_phase, sup_after.phase], ctl_sample, [sup_after.sample], set_latched)
     ctl.command_sink = drive.on_command
     ctl._deadline = drive.period          # composed: the command must be at the drive before its next latch
     hot_cpus = hot_cpu(cfg)

@@ -41,10 +41,11 @@ from fts_sim.plant import FtsPlant
 from ..core import params as P
 from ..core.dac_fallback import DacFallback
 from . import inline_loop, message_info, parameters, process, qos, stamps
+from .node_log import FastLog
 from .wire import JointStateWire, decode
 
 
-class SimulatorNode(Node):
+class SimulatorNode(FastLog, Node):
     def __init__(self, name: str = "simulator", namespace: str = "", **kw: Any) -> None:
         super().__init__(name, namespace=namespace, **kw)
         self.p = parameters.declare_parameters(self, P.roles("simulator"))
@@ -483,25 +484,28 @@ class SimulatorNode(Node):
         phase = k % self.spindle_div == 0 and self.spindle_source
         if phase:
             sp = plant.spindle
-            m = self._spd
-            stamps.set_stamp(m.header.stamp, t_ns)
-            m.position[0] = sp.theta
-            m.velocity[0] = sp.omega
+            theta, omega = sp.theta, sp.omega
             for sink in on_spindle:
-                sink(m)
+                sink(theta, omega, t_ns)     # numbers (the message's fields cost ~5 us a reader to read back)
         u = self._u_on_dac
         values = (plant.measure(), plant.x[plant.out_index], u, u)
         if control:
             on_encoder(t_ns, values)         # -> controller -> on_command: the deadline's part ends here
         if phase:
-            self.pub_spindle.publish(self._spd)
+            pub = self.pub_spindle
+            if getattr(pub, "open", True):   # the message only for a reader (see realtime.GatedPublisher)
+                m = self._spd
+                stamps.set_stamp(m.header.stamp, t_ns)
+                m.position[0] = theta
+                m.velocity[0] = omega
+                pub.publish(m)
         pub = self.pub_enc
         if getattr(pub, "open", True):       # the bytes only for a reader (the gate: see realtime.GatedPublisher)
             pub.publish(self._enc.pack(t_ns, values))
         self._sent_at = time.monotonic()
         for sink in after:
             sink(t_ns, values)
-        if k % self.clock_div == 0:
+        if k % self.clock_div == 0 and getattr(self.pub_clock, "open", True):
             stamps.set_stamp(self._clk.clock, t_ns)
             self.pub_clock.publish(self._clk)
 

@@ -50,6 +50,7 @@ from ..core import reference
 from ..core.guard import StampFilter
 from ..core.metrics import ErrorAccumulator, IterationMetrics, header, row
 from . import parameters, path_worker, process, qos, spindle_input, stamps
+from .node_log import FastLog
 from .realtime_timing import TIMING_HEADER, TIMING_KEYS, format_timing
 from .wire import JointStateWire, decode
 
@@ -58,7 +59,7 @@ METRIC_FIELDS = ["iteration", "samples", "e_max_nm", "e_rms_nm", "e_max_pct", "e
                  "e_rms_true_nm"]
 
 
-class SupervisorNode(Node):
+class SupervisorNode(FastLog, Node):
     def __init__(self, name: str = "supervisor", namespace: str = "", print_table: bool = True,
                  controller_name: str = "controller", simulator_name: str = "simulator",
                  timing_columns: bool = False, **kw: Any) -> None:

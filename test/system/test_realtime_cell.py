@@ -9,6 +9,7 @@ controller's ``/diagnostics`` carry the per-iteration timing, and an outside rea
 speed is asserted (a loaded machine only makes late samples, which the columns show); every wait
 is for an event under a generous bound.
 """
+import math
 import re
 import time
 
@@ -42,6 +43,12 @@ def test_free_running_composed_cell_runs_the_realtime_loop_and_keeps_its_topics(
                                    qos.QOS_SAMPLES)
     probe.node.create_subscription(JointState, f"/{ns}/command", lambda m: cmd.append(stamps.stamp_ns(m.header.stamp)),
                                    qos.QOS_SAMPLES)
+    spd, state = [], []                     # the phase and the controller's state: published only for a reader
+    def on_phase(m):
+        spd.append((stamps.stamp_ns(m.header.stamp), m.position[0], m.velocity[0]))
+    probe.node.create_subscription(JointState, f"/{ns}/spindle", on_phase, qos.QOS_PHASE)
+    probe.node.create_subscription(JointState, f"/{ns}/controller_state",
+                                   lambda m: state.append(stamps.stamp_ns(m.header.stamp)), qos.QOS_SAMPLES)
     diag = Probe(env, "diag_probe")         # its own executor: the 2 kHz streams must not starve it
     diag.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.QOS_DIAG)
 
@@ -95,3 +102,11 @@ def test_free_running_composed_cell_runs_the_realtime_loop_and_keeps_its_topics(
     assert len(enc) > 10 and len(cmd) > 10, (len(enc), len(cmd), out)
     assert enc == sorted(enc) and cmd == sorted(cmd)
     assert all(c % 100000 == 0 for c in cmd) and min(enc) <= max(cmd), out    # each answers a sample stamp
+    # the phase every spindle_divider (50) samples, its numbers those of the stamp (120 rpm: omega 4 pi rad/s);
+    # the controller's state every 10th sample
+    assert len(spd) > 10 and len(state) > 10, (len(spd), len(state), out)
+    assert all(t % 5_000_000 == 0 for t, _, _ in spd) and [t for t, _, _ in spd] == sorted(t for t, _, _ in spd)
+    assert all(0.0 <= th < 2 * math.pi and abs(w - 4 * math.pi) < 0.01 for _, th, w in spd), spd[:5]
+    for (t0, th0, w0), (t1, th1, _) in zip(spd, spd[1:]):
+        assert abs((th0 + w0 * (t1 - t0) * 1e-9 - th1 + math.pi) % (2 * math.pi) - math.pi) < 1e-6, (t0, t1)
+    assert state == sorted(state) and all(t % 100000 == 0 for t in state)
