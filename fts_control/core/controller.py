@@ -237,18 +237,31 @@ class Controller:
         self._skip_record = START_SKIP if self.ilc is not None and self.ilc.law == "model" else 0
         self._reenter_u = None
 
-    def reenter(self, u_out: float, missed: int = 0) -> None:
+    def reenter(self, u_out: float, missed: int = 0, unanswered: bool = False) -> None:
         """An open-loop interval ends: the output was ``u_out`` (held, ramped) for ``missed`` samples unseen.
 
         The observer is coasted through the missed samples with the held output
         (:meth:`DelayPredictor.coast`), and the next :meth:`step` re-bases the law's reference
         (:func:`fts_control.core.reentry.rebase`) so that the law re-enters from the measured
         state asking for ``u_out``.  No-op with ``reentry.blend_time`` 0.
+
+        ``unanswered``: no command went out for those samples (a free-running drive's latches while this
+        controller was late, not samples answered with the held output): the drive put out what
+        ``dac.on_missing`` makes of its last voltages, so the observer is coasted through those (as :meth:`coast`
+        does) and the law re-enters asking for the last of them, the voltage on the DAC now.  Coasted with the
+        held output instead, after a 2-3 ms stall (the drive extrapolating for ``dac.extrapolate_max`` latches
+        first) the predicted state was off and the re-entry tripped the following-error alarm (composed real-time
+        loop beside a CPU hog, 2026-12-24).
         """
         if not self.reentry_enabled:
             return
         if missed > 0:
-            self.observer.coast(missed, u_out)
+            if unanswered and self.dac.extrapolate:
+                volts = [self.dac.missing() for _ in range(missed)]
+                self.observer.coast(missed, volts)
+                u_out = volts[-1]
+            else:
+                self.observer.coast(missed, u_out)
         self._reenter_u = float(u_out)
 
     def coast(self, u_out: float, missed: int) -> None:

@@ -224,6 +224,15 @@ class InputGuard:
             self.counts[k] = 0
         self.last_reason = ""
 
+    def set_window(self, stamp_window_s: float) -> None:
+        """``stamp_window_s`` from now on: the next stamp is accepted up to this far past the stream's."""
+        if not stamp_window_s > 0.0:
+            raise ValueError(f"InputGuard: need stamp_window_s > 0, got {stamp_window_s!r}")
+        self.window_ns = round(stamp_window_s * 1e9) if math.isfinite(stamp_window_s) else INF
+        self.jumps.window = self.window_ns
+        if self.last_stamp > -INF:
+            self._ahead = self.last_stamp + self.window_ns
+
     def restart(self) -> None:
         """Forget the last stamp only: a new stream (a restarted simulator's clock starts again at 0)."""
         self.last_stamp: int | float = -INF

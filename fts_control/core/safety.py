@@ -79,6 +79,11 @@ class SafeController:
         self.safe_voltage = float(safe_voltage)
         self.ts = float(controller.ts)
         self.held = 0                   # rejected samples answered with the held output
+        self._held_at_good = 0          # ... as many at the last good sample
+        #: the samples come from a drive whose sample clock goes on without this controller (the composed real-time
+        #: loop): a gap no command answered is latches the drive served by ``dac.on_missing`` (Controller.reenter);
+        #: False (offline, lockstep, topics): a gap's samples were held, as the drive holds a lost one
+        self.drive_latches = False
         self.fault_samples = 0          # samples answered on the fault ramp
         self.faults = 0                 # fault entries
         self.steps = 0                  # controller.step calls
@@ -153,9 +158,12 @@ class SafeController:
                 # not the plant's repeatable behaviour, so this iteration is not learned from
                 self._pause_learning()
                 # ... and the law re-enters from the measured state, the observer coasted through the gap
-                ctrl.reenter(self.output.u, missed if missed > 0 else 0)
+                # (with a drive that serves its latches without a command, none answered with the held output)
+                ctrl.reenter(self.output.u, missed if missed > 0 else 0,
+                             unanswered=self.drive_latches and self.held == self._held_at_good)
                 self.reentries += 1
         self._last_good_stamp = stamp_ns
+        self._held_at_good = self.held
         u = ctrl.step(y, theta, omega)
         self.steps += 1
         why = ctrl.limited

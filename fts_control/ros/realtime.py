@@ -197,6 +197,24 @@ class DutyGovernor:
         return self.spin
 
 
+def trust_drive_stamps(safe) -> None:
+    """The drive is in this process: its stamps are its own sample clock's, never a stranger's, and its clock goes on
+    whether this controller answered or not.  So:
+
+    * the input guard takes a jump ahead up to the watchdog's timeout (``safety.watchdog_timeout``) instead of
+      ``safety.stamp_window``: a jump ahead is always this controller's own lateness (the drive hands it the newest
+      sample), and the gap is then coasted through or re-entered at once (``safety.short_gap``).  Judged as a jump,
+      it was held for ``safety.stamp_follow`` more samples: traced 2026-12-24 (composed, a CPU hog), a 2.1 ms stall
+      became 3.6 ms of held output while the lightly damped plant (247 Hz, zeta 0.023) swung 11 um;
+    * a gap no command answered re-enters from what the drive put out at those latches (``dac.on_missing``), not
+      from the held output (``SafeController.drive_latches``, :meth:`Controller.reenter`).
+
+    The topics' readers elsewhere keep their own guards."""
+    if safe is not None:
+        safe.guard.set_window(safe.watchdog.timeout_s)
+        safe.drive_latches = True
+
+
 def hot_cpu(cfg: RealtimeConfig) -> set[int] | None:
     """The CPU of the hot thread and of the slow thread beside it (``realtime.cpu``; -1: the last the process may
     use, -2: none).
@@ -478,6 +496,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     drive.connect([ctl.spindle.on_phase, sup_after.phase], ctl_sample, [sup_after.sample], set_latched)
     ctl.command_sink = drive.on_command
     ctl._deadline = drive.period          # composed: the command must be at the drive before its next latch
+    trust_drive_stamps(ctl.safe)
     hot_cpus = hot_cpu(cfg)
     stock, executor = executor, take_over(executor, log)    # its wait pass: little Python (lean_executor.py)
     # the slow thread on the hot thread's CPU, below it: it runs only while the hot one sleeps (see hot_cpu)

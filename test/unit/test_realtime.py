@@ -364,3 +364,80 @@ def test_the_slow_thread_shares_the_hot_threads_cpu(monkeypatch):
     assert realtime.hot_cpu(SimpleNamespace(cpu=2)) == {2}
     assert realtime.hot_cpu(SimpleNamespace(cpu=-1)) == {3}          # the last the process may use
     assert realtime.hot_cpu(SimpleNamespace(cpu=-2)) is None         # floating
+
+
+def test_the_composed_loop_takes_a_jump_of_the_drives_stamps_at_once():
+    """A controller late by 2.1 ms gets the drive's newest sample, 21 ahead: the composed loop's guard takes it at
+    once (up to the watchdog's timeout) and the law re-enters there; with the stream's window (1 ms) it was
+    rejected as stamp_ahead until safety.stamp_follow samples had confirmed the jump, the output held meanwhile."""
+    from fts_control.core.safety import SafeController
+    from fts_control.ros.realtime import trust_drive_stamps
+    p = P.load("nominal", overrides={"law": "ilc_asmc", "safety.time_base": "wall", "safety.watchdog_timeout": 0.05,
+                                     "safety.stamp_window": 0.001})
+    w = 4 * math.pi
+
+    def feed(safe, ks):
+        for k in ks:
+            safe.step(0.0, w * k * 1e-4, w, k * 100000, k * 1e-4)
+        return safe.steps
+
+    for trusted in (False, True):
+        safe = SafeController.from_params(p)
+        if trusted:
+            trust_drive_stamps(safe)
+        assert feed(safe, range(1, 11)) == 10
+        steps = feed(safe, [31, 32])
+        assert steps == (12 if trusted else 10), trusted
+        assert safe.guard.counts["stamp_ahead"] == (0 if trusted else 2)
+        assert safe.reentries == (1 if trusted else 0) and not safe.faulted
+        assert safe.drive_latches == trusted
+
+
+@pytest.mark.parametrize("unanswered", [False, True])
+def test_a_reentry_after_unanswered_latches_coasts_with_what_the_drive_put_out(unanswered):
+    """A gap no command answered (a free-running drive's latches while the controller was late): the observer
+    coasts with the DAC's rule over them (dac.on_missing extrapolate: the first-order hold of its last two
+    voltages) and the law re-enters asking for the last of them; samples answered with the held output coast
+    with that output (as before)."""
+    import copy
+    ctrl = Controller(P.load("nominal", overrides={"law": "ilc_asmc", "dac.on_missing": "extrapolate"}))
+    w = 4 * math.pi
+    for k in range(1, 200):                          # on the path: the command follows its slope
+        ctrl.step(ctrl.path.eval(w * k * 1e-4)[0], w * k * 1e-4, w)
+    u_out, missed = ctrl.u, 8
+    assert abs(u_out) < 5.0
+    twin_dac, twin_obs = copy.deepcopy(ctrl.dac), copy.deepcopy(ctrl.observer)
+    ctrl.reenter(u_out, missed, unanswered=unanswered)
+    volts = [twin_dac.missing() for _ in range(missed)] if unanswered else u_out
+    twin_obs.coast(missed, volts)
+    assert ctrl.observer.x == twin_obs.x
+    assert ctrl._reenter_u == (volts[-1] if unanswered else u_out)
+    if unanswered:
+        assert volts[-1] != u_out                    # the drive went on with the slope
+
+
+def test_the_safety_layer_says_whether_a_gap_was_answered():
+    """With a drive whose clock goes on (the composed real-time loop), a gap of latches the controller never saw
+    re-enters as unanswered; one with samples the guard rejected (answered with the held output) does not."""
+    from fts_control.core.safety import SafeController
+    p = P.load("nominal", overrides={"law": "ilc_asmc", "safety.time_base": "wall", "safety.watchdog_timeout": 0.05,
+                                     "safety.stamp_window": 0.05})
+    w = 4 * math.pi
+    for reject in (False, True):
+        safe = SafeController.from_params(p)
+        assert not safe.drive_latches                    # offline, lockstep, topics: a gap's samples were held
+        safe.drive_latches = True                        # (the composed real-time loop's: trust_drive_stamps)
+        got = []
+        ctrl = safe.controller
+        real = ctrl.reenter
+
+        def spy(u, missed=0, unanswered=False, got=got, real=real):
+            got.append((missed, unanswered))
+            real(u, missed, unanswered)
+        ctrl.reenter = spy
+        for k in range(1, 11):
+            safe.step(0.0, w * k * 1e-4, w, k * 100000, k * 1e-4)
+        if reject:
+            safe.step(float("nan"), w * 12e-4, w, 12 * 100000, 12e-4)      # rejected: answered, held
+        safe.step(0.0, w * 20e-4, w, 20 * 100000, 20e-4)
+        assert got == [(9, not reject)], reject

@@ -81,7 +81,7 @@ class Stub:
     def restart(self):
         pass
 
-    def reenter(self, u, missed=0):
+    def reenter(self, u, missed=0, unanswered=False):
         self.reentered.append((u, missed))
 
 
