@@ -3,7 +3,6 @@ cached; checked against the stock SingleThreadedExecutor on the same node, over 
 from __future__ import annotations
 
 import pytest
-from rosutil import isolated_env
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -11,16 +10,6 @@ from fts_control.ros.inline_loop import InlineOnly
 from fts_control.ros.lean_executor import LeanExecutor, give_back, take_over
 
 pytestmark = pytest.mark.node
-
-
-@pytest.fixture
-def ctx():
-    import rclpy
-    env = isolated_env()
-    c = rclpy.Context()
-    rclpy.init(context=c, domain_id=int(env["ROS_DOMAIN_ID"]))
-    yield c
-    rclpy.shutdown(context=c)
 
 
 def _spin_until(ex, done, passes: int = 4000) -> None:

@@ -3,21 +3,10 @@ rclpy's own logger on /rosout over real DDS in one process."""
 from __future__ import annotations
 
 import pytest
-from rosutil import isolated_env
 
 from fts_control.ros.node_log import FastLog, NodeLogger
 
 pytestmark = pytest.mark.node
-
-
-@pytest.fixture
-def ctx():
-    import rclpy
-    env = isolated_env()
-    c = rclpy.Context()
-    rclpy.init(context=c, domain_id=int(env["ROS_DOMAIN_ID"]))
-    yield c
-    rclpy.shutdown(context=c)
 
 
 def emit(logger, severity: str, message: str, **kw):
