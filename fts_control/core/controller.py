@@ -257,12 +257,17 @@ class Controller:
             return
         if missed > 0:
             if unanswered and self.dac.extrapolate:
-                volts = [self.dac.missing() for _ in range(missed)]
-                self.observer.coast(missed, volts)
-                u_out = volts[-1]
+                u_out = self._coast_on_dac_rule(missed)
             else:
                 self.observer.coast(missed, u_out)
         self._reenter_u = float(u_out)
+
+    def _coast_on_dac_rule(self, missed: int) -> float:
+        """The observer through ``missed`` latches without a command, with what ``dac.on_missing`` put out at each;
+        returns the last of those voltages (the one on the DAC now)."""
+        volts = [self.dac.missing() for _ in range(missed)]
+        self.observer.coast(missed, volts)
+        return volts[-1]
 
     def coast(self, u_out: float, missed: int) -> None:
         """A short gap (``safety.short_gap``): ``missed`` samples unseen while the DAC held ``u_out``.
@@ -273,7 +278,7 @@ class Controller:
         (``ilc.max_bad_fraction``), and the errors of the next ``ilc.bad_window`` samples are not learned.
         """
         if self.dac.extrapolate:          # the drive's first-order hold over the latches it found no command at
-            self.observer.coast(missed, [self.dac.missing() for _ in range(missed)])
+            self._coast_on_dac_rule(missed)
         else:
             self.dac.missing()
             self.observer.coast(missed, u_out)

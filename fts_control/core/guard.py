@@ -177,6 +177,11 @@ class SourceFilter:
         return tuple(self.allowed)
 
 
+def _window_ns(window_s: float) -> int | float:
+    """A stamp window in s as ns (inf: none)."""
+    return round(window_s * 1e9) if math.isfinite(window_s) else INF
+
+
 class InputGuard:
     """Validates one sample: y (m), theta (rad, [0, 2 pi)), omega (rad/s, [0, omega_max]), stamp (int ns).
 
@@ -205,7 +210,7 @@ class InputGuard:
                              f"{omega_max}, {stamp_window_s}")
         self.y_max = float(y_max)
         self.omega_max = float(omega_max)
-        self.window_ns: int | float = round(stamp_window_s * 1e9) if math.isfinite(stamp_window_s) else INF
+        self.window_ns: int | float = _window_ns(stamp_window_s)
         self.jumps = JumpFollower(self.window_ns, follow if follow > 0 else NEVER)
         self.counts: dict[str, int] = dict.fromkeys(self.REASONS, 0)
         self.reset()
@@ -228,7 +233,7 @@ class InputGuard:
         """``stamp_window_s`` from now on: the next stamp is accepted up to this far past the stream's."""
         if not stamp_window_s > 0.0:
             raise ValueError(f"InputGuard: need stamp_window_s > 0, got {stamp_window_s!r}")
-        self.window_ns = round(stamp_window_s * 1e9) if math.isfinite(stamp_window_s) else INF
+        self.window_ns = _window_ns(stamp_window_s)
         self.jumps.window = self.window_ns
         if self.last_stamp > -INF:
             self._ahead = self.last_stamp + self.window_ns
