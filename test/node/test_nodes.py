@@ -155,6 +155,8 @@ def test_simulator_in_lockstep_never_advances_without_a_command(env):
             m = JointState(name=["fts_piezo"], position=[0.0], effort=[u])
             stamps.set_stamp(m.header.stamp, k * TS_NS)
             return m
+        # a command published before the simulator's reader has matched is lost (volatile): wait for the match
+        assert probe.spin_until(lambda: pub_c.get_subscription_count() >= 1, 30)
         pub_c.publish(cmd(7))                                   # wrong sample: ignored (counted stale)
         assert probe.spin_until(lambda: max(stale) >= 1, 30), stale
         assert set(ks()) <= {0}
