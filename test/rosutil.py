@@ -79,12 +79,17 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.01)
         return cond()
 
-    def call(self, srv_type, name: str, request, timeout: float = 10.0):
+    def call(self, srv_type, name: str, request, timeout: float = 10.0, resend: int = 0):
+        """The response (None if none came).  ``resend``: for an idempotent service, send the request again
+        this many times when no response came within ``timeout`` (a loaded machine: the server's response
+        writer can match after the request came, and that response is lost)."""
         cli = self.node.create_client(srv_type, name)
         if not self.spin_until(cli.service_is_ready, timeout):
             raise TimeoutError(f"service {name} not available")
-        fut = cli.call_async(request)
-        self.spin_until(fut.done, timeout)
+        for _ in range(resend + 1):
+            fut = cli.call_async(request)
+            if self.spin_until(fut.done, timeout):
+                break
         return fut.result()
 
     def metrics(self, namespace: str) -> dict:

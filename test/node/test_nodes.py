@@ -168,7 +168,7 @@ def test_simulator_in_lockstep_never_advances_without_a_command(env):
         assert set(ks()) - {0} == set(range(1, 51))             # advanced exactly once per command
         assert max(ks()) == 50
         assert enc[-1].position[1] > 0.0                        # the voltage moved the tool
-        r = probe.call(Trigger, "/simulator/stop", Trigger.Request())
+        r = probe.call(Trigger, "/simulator/stop", Trigger.Request(), resend=2)   # (stopping twice: the same)
         assert r.success
         assert proc.wait(timeout=15) == 0                       # a stopped simulator ends by itself
     finally:
