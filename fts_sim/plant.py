@@ -52,8 +52,12 @@ class BoucWen:
         return cls(cfg.alpha, cfg.beta, cfg.gamma)
 
     def step(self, u: float) -> float:
+        out, self.h, self.u_prev = self.next(u)
+        return out
+
+    def next(self, u: float) -> tuple[float, float, float]:
+        """The step to ``u`` without taking it: (the piezo's voltage u - h, the new h, the new u_prev)."""
         du = u - self.u_prev
-        self.u_prev = u
         h = self.h
         # explicit update, sub-stepped when a voltage step is large: one step of
         # (beta + |gamma|) |du| > 0.1 would overshoot (and diverge at > 2)
@@ -63,8 +67,7 @@ class BoucWen:
         ad = abs(d)
         for _ in range(n):
             h += self.alpha * d - self.beta * ad * h - self.gamma * d * abs(h)
-        self.h = h
-        return u - h
+        return u - h, h, u
 
 
 class FtsPlant:
@@ -118,6 +121,7 @@ class FtsPlant:
         self.noise_rms = float(cfg.sensor_noise_rms)
         self.delay = int(cfg.delay_samples)
         self._pending: deque[float] = deque([0.0] * self.delay)
+        self._ahead: tuple | None = None      # the next interval, computed by prepare()
 
         self.rng = np.random.default_rng(int(cfg.seed))
         self._noise: list[float] = []
@@ -171,27 +175,65 @@ class FtsPlant:
 
     def apply(self, u_cmd: float) -> None:
         """Take the command for sample k and advance the plant to t_{k+1}."""
+        ahead = self._ahead
+        if ahead is not None:                # computed by prepare(): its input was the queue's head
+            self._ahead = None
+            self._pending.append(u_cmd)
+            self._pending.popleft()
+            self._take(*ahead)
+            return
         if self.delay:
             self._pending.append(u_cmd)
             u_cmd = self._pending.popleft()
+        self._take(*self._interval(u_cmd))
+
+    def prepare(self) -> bool:
+        """Compute the next interval (t_k to t_{k+1}) now, ahead of its command; :meth:`apply` then only takes it.
+
+        With a computation delay (``plant.delay_samples`` >= 1) the voltage over that interval is a command that
+        came before, the head of the delay queue, so the state at t_{k+1} does not depend on the command
+        :meth:`apply` is given next: a drive composed with the controller (the real-time loop) calls this right
+        after a command, and the latch that follows has only the sample left to hand out, off the deadline's path
+        (its ~7 us of arithmetic, 2026-12-24).  The numbers are the same to the last bit: the same arithmetic, and
+        the disturbance's noise drawn in the same order (after this sample's :meth:`measure`, before the next's).
+        What may change in between, the spindle's speed (``set_rpm``), is not used: the force is taken at t_k's
+        angle, which a speed change keeps, and the spindle advances when the interval is taken.  Returns False
+        (nothing computed) without a delay: the interval's voltage is the next command itself."""
+        if not self.delay:
+            return False
+        if self._ahead is None:
+            self._ahead = self._interval(self._pending[0])
+        return True
+
+    def _interval(self, u_cmd: float) -> tuple:
+        """The interval t_k to t_{k+1} under ``u_cmd`` (its DAC voltage, hysteresis state, plant state), not taken."""
         u = self.dac(u_cmd)
-        self.u_applied = u
+        u_applied = u
+        hyst = None
         if self.hyst is not None:
-            u = self.hyst.step(u)
+            u, h, u_prev = self.hyst.next(u)
+            hyst = (h, u_prev)
         sp = self.spindle
         accel = -self.disturbance.force(self.k * self.ts, sp.theta) / self.mass
         if self.n == 4:
             x0, x1, x2, x3 = self.x
             (a0, a1, a2, a3, ag, ad), (b0, b1, b2, b3, bg, bd), (c0, c1, c2, c3, cg, cd), \
                 (d0, d1, d2, d3, dg, dd) = self._rows
-            self.x = [a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + ag * u + ad * accel,
-                      b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3 + bg * u + bd * accel,
-                      c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + cg * u + cd * accel,
-                      d0 * x0 + d1 * x1 + d2 * x2 + d3 * x3 + dg * u + dd * accel]
+            x = [a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + ag * u + ad * accel,
+                 b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3 + bg * u + bd * accel,
+                 c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + cg * u + cd * accel,
+                 d0 * x0 + d1 * x1 + d2 * x2 + d3 * x3 + dg * u + dd * accel]
         else:
             x0, x1 = self.x
             (a0, a1, ag, ad), (b0, b1, bg, bd) = self._rows
-            self.x = [a0 * x0 + a1 * x1 + ag * u + ad * accel,
-                      b0 * x0 + b1 * x1 + bg * u + bd * accel]
+            x = [a0 * x0 + a1 * x1 + ag * u + ad * accel,
+                 b0 * x0 + b1 * x1 + bg * u + bd * accel]
+        return u_applied, hyst, x
+
+    def _take(self, u_applied: float, hyst: tuple | None, x: list) -> None:
+        self.u_applied = u_applied
+        if hyst is not None:
+            self.hyst.h, self.hyst.u_prev = hyst
+        self.x = x
         self.k += 1
-        sp.advance_to(self.k * self.ts)
+        self.spindle.advance_to(self.k * self.ts)

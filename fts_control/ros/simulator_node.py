@@ -508,6 +508,7 @@ class SimulatorNode(FastLog, Node):
         if k % self.clock_div == 0 and getattr(self.pub_clock, "open", True):
             stamps.set_stamp(self._clk.clock, t_ns)
             self.pub_clock.publish(self._clk)
+        plant.prepare()                      # the next interval now, not at its latch (FtsPlant.prepare)
 
     def hot(self) -> list:
         """Subscriptions taken inline, every sample (the acknowledgements release a held sample)."""

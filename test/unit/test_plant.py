@@ -112,3 +112,30 @@ def test_phase_extrapolation_with_speed_ripple_is_sub_nanometre():
         if k > 100:
             worst = max(worst, abs(d))
     assert worst < 1e-6
+
+
+@pytest.mark.parametrize("delay", [1, 2])
+def test_an_interval_prepared_ahead_gives_the_same_numbers_to_the_bit(delay):
+    """FtsPlant.prepare (the composed drive's: the next interval right after a command) changes no number: the
+    same arithmetic, the noise of the sensor and of the force drawn in the same order, a speed change in between
+    (set_rpm: the force at t_k's angle, which it keeps) included; a plant without a delay computes nothing."""
+    over = {"plant.delay_samples": delay, "seed": 7, "sensor.noise_rms": 2e-9, "spindle.ripple": 0.05}
+    plain = FtsPlant(P.load("async_disturbance", overrides=over))
+    ahead = FtsPlant(P.load("async_disturbance", overrides=over))
+    assert plain.hyst is not None and plain.n == 4 and plain.disturbance.noise
+    u = 0.0
+    for k in range(20000):                       # ~10 000 draws each: both noise buffers refilled
+        out = []
+        for plant in (plain, ahead):
+            y = plant.measure()
+            if plant is ahead:
+                assert plant.prepare()
+                assert plant.prepare()           # once computed, not again (no second draw)
+            if k == 9000:
+                plant.spindle.set_rpm(2600.0, plant.t)
+            plant.apply(u)
+            out.append((y, plant.u_applied, plant.hyst.h, plant.spindle.theta, plant.spindle.omega, *plant.x))
+        assert out[0] == out[1], k
+        u = 3.0 * math.sin(2e-3 * k) + (8.0 if k % 997 == 0 else 0.0)   # with steps the hysteresis sub-steps
+    none = FtsPlant(P.load("nominal", overrides={"plant.delay_samples": 0}))
+    assert not none.prepare() and none._ahead is None
