@@ -40,8 +40,8 @@ at ``realtime.priority`` (the slow thread ``SCHED_FIFO`` 10 below it: a slow thr
 other processes while it holds the GIL would stall the hot one), CPU affinity ``realtime.cpu`` (the
 slow thread on the same CPU, below the hot one: :func:`hot_cpu`), ``mlockall``; the garbage collector is
 frozen after start-up and
-disabled in the loop; ``sys.setswitchinterval`` is lowered so the hot thread gets the GIL back
-within :data:`SWITCH_INTERVAL` of its wake-up.
+disabled in the loop; ``sys.setswitchinterval`` is lowered (:data:`SWITCH_INTERVAL`), and lower still while the hot
+thread sleeps (:data:`WAKE_SWITCH_INTERVAL`), so that it gets the GIL back within that of its wake-up.
 """
 from __future__ import annotations
 
@@ -67,6 +67,14 @@ from .realtime_timing import percentiles_of, summarize
 
 #: GIL switch interval in the loop, s: the longest the hot thread waits for the slow thread to let go
 SWITCH_INTERVAL = 5e-5
+#: GIL switch interval while the hot thread sleeps, s: how long it waits at its wake-up for the slow thread, in
+#: Python then, before asking it to let go of the GIL (CPython's take_gil waits one interval, then sets the drop
+#: request).  With the run's SWITCH_INTERVAL, each wake-up into the slow thread's work was ~50 us late.  Only the hot
+#: thread ever waits then: the slow thread runs alone while it sleeps (the interval matters only to a waiter).
+#: Measured 2026-12-24 (two SCHED_FIFO threads on one CPU, a 100 us cycle): the waker's lateness p50 37 us at 50 us,
+#: 7.4 at 20, 2.9 at 10; at 5 us and below the waker starved the holder (its timed wait ends before the holder has
+#: run to let go, over and over): a livelock.  20 us keeps four times that away
+WAKE_SWITCH_INTERVAL = 2e-5
 #: the slow thread's executor wait, s (a job wakes it at once through a guard condition; each wait costs
 #: ~0.3 ms of Python that competes for the GIL, so it is not shorter)
 SLOW_WAIT = 0.1
@@ -243,11 +251,21 @@ def ordinary_scheduling() -> None:
         pass
 
 
-def wait_until(deadline: float, spin: float, clock: Callable[[], float] = time.monotonic) -> None:
-    """Sleep until ``spin`` before ``deadline``, then spin on the clock until it has come."""
+def wait_until(deadline: float, spin: float, clock: Callable[[], float] = time.monotonic,
+               wake_switch: float | None = None, run_switch: float = SWITCH_INTERVAL) -> None:
+    """Sleep until ``spin`` before ``deadline``, then spin on the clock until it has come.
+
+    ``wake_switch``: the GIL switch interval while asleep, ``run_switch`` once awake.  The waker
+    asks the GIL's holder to let go only after one switch interval: woken with the slow thread in Python, the hot
+    thread waited ~50 us for it at every wake-up (see :data:`WAKE_SWITCH_INTERVAL`)."""
     rest = deadline - clock() - spin
     if rest > 0.0:
-        time.sleep(rest)
+        if wake_switch is None:
+            time.sleep(rest)
+        else:
+            sys.setswitchinterval(wake_switch)
+            time.sleep(rest)
+            sys.setswitchinterval(run_switch)
     while clock() < deadline:
         pass
 
@@ -583,7 +601,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             nxt = drive.next_latch()
             if nxt is None:
                 break
-            wait_until(nxt, governor.update())
+            wait_until(nxt, governor.update(), wake_switch=WAKE_SWITCH_INTERVAL)
             if DEBUG is not None and time.monotonic() - nxt > 0.002:
                 DEBUG.append(("late wake", "", nxt, time.monotonic() - nxt))
             with lock:

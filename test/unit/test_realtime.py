@@ -441,3 +441,33 @@ def test_the_safety_layer_says_whether_a_gap_was_answered():
             safe.step(float("nan"), w * 12e-4, w, 12 * 100000, 12e-4)      # rejected: answered, held
         safe.step(0.0, w * 20e-4, w, 20 * 100000, 20e-4)
         assert got == [(9, not reject)], reject
+
+
+def test_the_hot_threads_sleep_runs_at_the_wake_switch_interval_and_restores_the_runs(monkeypatch):
+    """wait_until's sleep is taken at ``wake_switch`` (the slow thread's GIL is then asked back within it), the
+    interval in force is back once awake, and a deadline already near is only spun to (no sleep, no change)."""
+    import sys
+
+    from fts_control.ros import realtime
+    seen: list[float] = []
+    monkeypatch.setattr(realtime.time, "sleep", lambda s: seen.append(sys.getswitchinterval()))
+    old = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(realtime.SWITCH_INTERVAL)
+        run = sys.getswitchinterval()
+        t = [0.0]
+
+        def clock() -> float:
+            t[0] += 1e-5
+            return t[0]
+        realtime.wait_until(1e-3, 4e-5, clock, wake_switch=realtime.WAKE_SWITCH_INTERVAL)
+        assert seen == [pytest.approx(realtime.WAKE_SWITCH_INTERVAL)]
+        assert sys.getswitchinterval() == run and t[0] >= 1e-3
+        realtime.wait_until(t[0] + 2e-5, 4e-5, clock, wake_switch=realtime.WAKE_SWITCH_INTERVAL)
+        assert len(seen) == 1 and sys.getswitchinterval() == run
+        realtime.wait_until(t[0] + 1e-3, 4e-5, clock)                      # without: the run's interval
+        assert len(seen) == 2 and seen[-1] == run
+    finally:
+        sys.setswitchinterval(old)
+    # a waker that times out faster than the holder can be switched to starves it (a livelock at <= 5 us here)
+    assert 1e-5 <= realtime.WAKE_SWITCH_INTERVAL < realtime.SWITCH_INTERVAL
