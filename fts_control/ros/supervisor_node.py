@@ -120,6 +120,7 @@ class SupervisorNode(FastLog, Node):
         self.acc = ErrorAccumulator()
         self.acc_true = ErrorAccumulator()
         self.iteration = 1            # the iteration being measured
+        self._handed_over = 0         # composed real time: the last iteration whose end the hot path handed over
         self.revolution = 0
         self.results: list[tuple[IterationMetrics, IterationMetrics | None]] = []
         self.learn = True
@@ -233,6 +234,13 @@ class SupervisorNode(FastLog, Node):
                 acc, acc_true = self.acc, self.acc_true
                 self.acc, self.acc_true = ErrorAccumulator(), ErrorAccumulator()
                 self.defer(lambda: self.end_iteration(t_ns, acc, acc_true))
+                n = self._handed_over = max(self._handed_over, self.iteration - 1) + 1
+                if self.p["iterations"] and n >= self.p["iterations"] and self.p["on_done"] == "stop":
+                    # the run's last iteration is handed over: no sample after it is measured, whenever its end
+                    # runs.  (A slow thread held up for minutes by a same-priority process on its CPU once left
+                    # 155 more indexes queued: 157 rows and announcements for a run of 3, 2026-12-24)
+                    self.finished = True
+                    return
             else:
                 self.end_iteration(t_ns)
             if self.finished:
