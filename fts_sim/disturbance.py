@@ -16,6 +16,7 @@ model uncertainty Q(t) is the plant's own parameters differing from the model.
 from __future__ import annotations
 
 import math
+from array import array
 
 import numpy as np
 
@@ -51,7 +52,7 @@ class Disturbance:
         self._g = self.noise * math.sqrt(1.0 - self._a * self._a)
         self._state = 0.0
         self._rng = rng
-        self._buf: list[float] = []
+        self._buf: array | list[float] = []
         self._i = 0
 
     def synchronous(self, theta: float) -> float:
@@ -70,7 +71,7 @@ class Disturbance:
             if self.noise:
                 i = self._i
                 if i >= len(self._buf):
-                    self._buf = self._rng.standard_normal(8192).tolist()
+                    self._buf = array("d", self._rng.standard_normal(8192).tobytes())   # (as plant._refill_noise)
                     i = 0
                 self._i = i + 1
                 self._state = self._a * self._state + self._g * self._buf[i]

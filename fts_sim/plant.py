@@ -20,6 +20,7 @@ simulator node and the offline experiment both drive this class.
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from typing import Any, Mapping
 
@@ -124,7 +125,7 @@ class FtsPlant:
         self._ahead: tuple | None = None      # the next interval, computed by prepare()
 
         self.rng = np.random.default_rng(int(cfg.seed))
-        self._noise: list[float] = []
+        self._noise: array | list[float] = []
         self._noise_i = 0
         self.spindle = Spindle.from_config(SpindleConfig.from_params(p))
         self.disturbance = Disturbance(DisturbanceConfig.from_params(p), self.rng)
@@ -143,10 +144,15 @@ class FtsPlant:
     def _white(self) -> float:
         i = self._noise_i
         if i >= len(self._noise):
-            self._noise = self.rng.standard_normal(8192).tolist()
+            self._refill_noise()
             i = 0
         self._noise_i = i + 1
         return self._noise[i]
+
+    def _refill_noise(self) -> None:
+        # a typed copy of the block: indexed as floats like a list, made ~100 us faster than .tolist() here
+        self._noise = array("d", self.rng.standard_normal(8192).tobytes())
+        self._noise_i = 0
 
     def measure(self) -> float:
         """Encoder reading at t_k: quantised to sensor.quantum, with white noise."""
@@ -194,7 +200,8 @@ class FtsPlant:
         came before, the head of the delay queue, so the state at t_{k+1} does not depend on the command
         :meth:`apply` is given next: a drive composed with the controller (the real-time loop) calls this right
         after a command, and the latch that follows has only the sample left to hand out, off the deadline's path
-        (its ~7 us of arithmetic, 2026-12-24).  The numbers are the same to the last bit: the same arithmetic, and
+        (its ~7 us of arithmetic, 2026-12-24), and so does a block of the sensor's noise when the next sample needs
+        one.  The numbers are the same to the last bit: the same arithmetic, and
         the disturbance's noise drawn in the same order (after this sample's :meth:`measure`, before the next's).
         What may change in between, the spindle's speed (``set_rpm``), is not used: the force is taken at t_k's
         angle, which a speed change keeps, and the spindle advances when the interval is taken.  Returns False
@@ -203,6 +210,10 @@ class FtsPlant:
             return False
         if self._ahead is None:
             self._ahead = self._interval(self._pending[0])
+            if self.noise_rms > 0.0 and self._noise_i >= len(self._noise):
+                # the next measure()'s block of sensor noise, drawn now (after the force's draws, as it would be):
+                # at the latch it cost that sample 350 us, every 8 192 samples (2026-12-24)
+                self._refill_noise()
         return True
 
     def _interval(self, u_cmd: float) -> tuple:
