@@ -31,7 +31,8 @@ the ILC update (taken at the index by :meth:`IlcMemory.take_trace`, computed by
 :meth:`IlcMemory.compute`, swapped in at the first sample after it is ready; the samples before
 the swap play the previous signal and are not recorded), the timing summary of an iteration and
 the controller's ``/diagnostics`` at the index, the supervisor's end of an iteration (metrics,
-table, announcement), and a young-generation garbage collection.  Callbacks that change state
+table, announcement), and a young-generation garbage collection; they are submitted once the service that
+handed them over is done (:class:`AfterService`), not in front of its command.  Callbacks that change state
 (services, parameter sets, subscriptions) run under the cell lock, which the hot thread holds for
 each sample; timers and guard conditions (read-only diagnostics, the jobs) run without it.
 
@@ -316,6 +317,29 @@ class AfterCommand:
         self._on_sample(t_ns, values)
 
 
+class AfterService:
+    """The jobs the hot path hands over within a service, submitted to the slow thread once the service is over.
+
+    A submit triggers the slow thread's guard condition (an rcl call and a futex wake-up) and the index sample
+    hands over three or four jobs (the ILC update, the timing summary, the supervisor's end of the iteration):
+    in front of that sample's command they made its service ~200 us long, a latch or two missed every revolution
+    (2026-12-24).  Held here, they go at once after the service, with one wake-up."""
+
+    __slots__ = ("_jobs", "_submit_all")
+
+    def __init__(self, submit_all: Callable[[list], None]) -> None:
+        self._jobs: list[Callable[[], None]] = []
+        self._submit_all = submit_all
+
+    def __call__(self, fn: Callable[[], None]) -> None:
+        self._jobs.append(fn)
+
+    def flush(self) -> None:
+        if self._jobs:
+            jobs, self._jobs = self._jobs, []
+            self._submit_all(jobs)
+
+
 class GatedPublisher:
     """A per-sample publisher that publishes only while the topic has a reader (the slow thread looks every
     :data:`GATE_PERIOD`): a publish to no reader still costs the hot path ~10 us here.  An outside reader that
@@ -363,6 +387,11 @@ class SlowThread(threading.Thread):
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` on this thread soon (from the hot thread: an append and a trigger)."""
         self._jobs.append(fn)
+        self._wake.trigger()
+
+    def submit_all(self, fns: list) -> None:
+        """Run each of ``fns`` on this thread soon, in order (one trigger)."""
+        self._jobs.extend(fns)
         self._wake.trigger()
 
     def idle(self) -> bool:
@@ -532,7 +561,8 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     # made Python held the GIL ~0.5 ms (under the cell lock: 4-5 latches missed each, 2026-12-23); the topic stays
     sup.controller_source = lambda: (ctl.skipped_boundaries, ctl.last_skip)
     sup.destroy_subscription(sup.sub_diag)
-    ctl.defer = slow.submit
+    after = AfterService(slow.submit_all)     # the hot path's hand-overs, submitted after its service
+    ctl.defer = after
     sup.acks = False                      # no credit to give a free-running drive (a publish here: ~170 us)
 
     def sup_defer(fn: Callable[[], None]) -> None:
@@ -543,7 +573,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
                 ctl.boundary_in.drain()
                 ctl.path_in.drain()
         end_of_iteration.__qualname__ = getattr(fn, "__qualname__", "end_of_iteration")
-        slow.submit(end_of_iteration)
+        after(end_of_iteration)
     sup.defer = sup_defer
     # every wake of the slow thread is ~0.3 ms of Python that the co-located hot thread waits for at its wake-ups
     # (the GIL): the announcements come through sup_defer, the timers only serve what other nodes publish
@@ -552,7 +582,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     sup.timing_source = ctl.timing_done.get
     core = ctl.core
     if core is not None and cfg.ilc_worker and core.ilc is not None:
-        core.defer = slow.submit
+        core.defer = after
     _warm_up(ctl, sup)
     old_si = sys.getswitchinterval()
     gc.collect()
@@ -579,6 +609,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
     try:
         with lock:
             drive.start()
+            after.flush()
         preroll = getattr(drive, "preroll", None)         # (the simulator's: see SimulatedDrive.preroll)
         if preroll is not None and cfg.preroll_samples:
             # paced by the answers (none is late), sample by sample so that the slow thread runs in between: the
@@ -593,6 +624,7 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
                         time.sleep(2e-4)  # (the slow thread, below this one on its CPU, runs only while it sleeps)
                     with lock:
                         served += preroll(1)
+                        after.flush()
             finally:
                 ctl._deadline = deadline
             with lock:
@@ -607,7 +639,10 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             with lock:
                 try:
                     t_w = time.monotonic()
-                    drive.service(t_w)
+                    try:
+                        drive.service(t_w)
+                    finally:
+                        after.flush()     # what the service handed over, now that its command is out
                     if DEBUG is not None and time.monotonic() - t_w > 0.002:
                         DEBUG.append(("long service", "", t_w, time.monotonic() - t_w))
                     if n_work < WORK_LOG:
@@ -628,6 +663,8 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
         wall = time.monotonic() - t_start
         ordinary_scheduling()
         sys.setswitchinterval(old_si)
+        with lock:
+            after.flush()
         slow.stop()
         give_back(executor, stock)
         if sup.timing_source(sup._printed) is None:

@@ -471,3 +471,20 @@ def test_the_hot_threads_sleep_runs_at_the_wake_switch_interval_and_restores_the
         sys.setswitchinterval(old)
     # a waker that times out faster than the holder can be switched to starves it (a livelock at <= 5 us here)
     assert 1e-5 <= realtime.WAKE_SWITCH_INTERVAL < realtime.SWITCH_INTERVAL
+
+
+def test_the_hot_paths_hand_overs_reach_the_slow_thread_after_its_service_in_order():
+    """AfterService holds what a service hands over and submits it at once, in order, when flushed (one call)."""
+    from fts_control.ros import realtime
+    calls: list[list] = []
+    after = realtime.AfterService(lambda fns: calls.append(list(fns)))
+    after.flush()
+    assert calls == []                                   # nothing handed over: no wake-up
+    a, b = (lambda: None), (lambda: None)
+    after(a)
+    after(b)
+    assert calls == []                                   # held during the service
+    after.flush()
+    assert calls == [[a, b]]
+    after.flush()
+    assert calls == [[a, b]]                             # each job once
