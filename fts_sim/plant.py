@@ -200,9 +200,9 @@ class FtsPlant:
         came before, the head of the delay queue, so the state at t_{k+1} does not depend on the command
         :meth:`apply` is given next: a drive composed with the controller (the real-time loop) calls this right
         after a command, and the latch that follows has only the sample left to hand out, off the deadline's path
-        (its ~7 us of arithmetic, 2026-12-24), and so does a block of the sensor's noise when the next sample needs
-        one.  The numbers are the same to the last bit: the same arithmetic, and
-        the disturbance's noise drawn in the same order (after this sample's :meth:`measure`, before the next's).
+        (its ~7 us of arithmetic, 2026-12-24).  The sensor's next block of noise, when the next sample needs one, is
+        drawn here too.  The numbers are the same to the last bit: the same arithmetic, and the noise drawn in the
+        same order (after this sample's :meth:`measure` and the force's draws, before the next sample's).
         What may change in between, the spindle's speed (``set_rpm``), is not used: the force is taken at t_k's
         angle, which a speed change keeps, and the spindle advances when the interval is taken.  Returns False
         (nothing computed) without a delay: the interval's voltage is the next command itself."""
