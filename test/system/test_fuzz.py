@@ -7,6 +7,8 @@ within the slew limit.  The wait is for the campaign's process to end (its own w
 a command, an answer, a metrics message), under a generous overall bound.
 """
 import json
+import os
+import signal
 import subprocess
 import sys
 
@@ -18,12 +20,26 @@ TIMEOUT = 1500.0          # overall bound: only a failure waits this long
 def test_short_fuzz_campaign_kills_nothing_and_keeps_the_outputs_in_bounds(tmp_path):
     env = isolated_env()
     details = tmp_path / "fuzz.json"
-    p = subprocess.run([sys.executable, "-m", "fts_control.fuzz_report", "--messages", "1000", "--restarts", "2",
-                        "--seed", "7", "--no-probes", "--domain", env["ROS_DOMAIN_ID"], "--details", str(details)],
-                       env=env, cwd=str(ROOT), capture_output=True, text=True, timeout=TIMEOUT)
-    out = p.stdout + p.stderr
+    # its own process group: past the bound the campaign's cell goes with it (killed alone, its three node
+    # processes ran on for the rest of the suite: a run beside two busy loops, 2026-12-24)
+    p = subprocess.Popen([sys.executable, "-m", "fts_control.fuzz_report", "--messages", "1000", "--restarts", "2",
+                          "--seed", "7", "--no-probes", "--domain", env["ROS_DOMAIN_ID"], "--details", str(details)],
+                         env=env, cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        stdout, stderr = p.communicate(timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        stdout, stderr = p.communicate()
+        raise AssertionError(f"the campaign did not end within {TIMEOUT:.0f} s: {(stdout + stderr)[-3000:]}") from None
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)  # anything of it still running (it stops its cell itself)
+        except ProcessLookupError:
+            pass
+    out = stdout + stderr
     assert p.returncode == 0, out[-3000:]
-    t = json.loads(p.stdout.strip().splitlines()[-1])
+    t = json.loads(stdout.strip().splitlines()[-1])
     found = json.loads(details.read_text())
     assert t["messages"] >= 1000 and t["calls"] > 0, t
     assert t["node_deaths"] == 0, found["node_deaths"]
