@@ -216,7 +216,8 @@ def test_simulator_never_runs_more_than_the_window_ahead_of_an_acknowledger(env)
         assert max(enc) == 10 + window and firsts == list(range(11 + window))
         ack(-2)                                                 # leaving: the cell runs on without it
         assert probe.spin_until(lambda: max(enc) >= 500, 30)
-        assert probe.call(Trigger, "/simulator/stop", Trigger.Request()).success
+        r = probe.call(Trigger, "/simulator/stop", Trigger.Request(), resend=2)   # (a response lost: asked again)
+        assert r is not None and r.success
         assert proc.wait(timeout=30) == 0
     finally:
         probe.close()
