@@ -181,17 +181,12 @@ class FtsPlant:
 
     def apply(self, u_cmd: float) -> None:
         """Take the command for sample k and advance the plant to t_{k+1}."""
-        ahead = self._ahead
-        if ahead is not None:                # computed by prepare(): its input was the queue's head
-            self._ahead = None
-            self._pending.append(u_cmd)
-            self._pending.popleft()
-            self._take(*ahead)
-            return
+        ahead, self._ahead = self._ahead, None
         if self.delay:
             self._pending.append(u_cmd)
             u_cmd = self._pending.popleft()
-        self._take(*self._interval(u_cmd))
+        # prepare() computed it already from the queue's head, which is u_cmd now
+        self._take(*(ahead if ahead is not None else self._interval(u_cmd)))
 
     def prepare(self) -> bool:
         """Compute the next interval (t_k to t_{k+1}) now, ahead of its command; :meth:`apply` then only takes it.

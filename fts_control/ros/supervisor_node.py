@@ -235,7 +235,7 @@ class SupervisorNode(FastLog, Node):
                 self.acc, self.acc_true = ErrorAccumulator(), ErrorAccumulator()
                 self.defer(lambda: self.end_iteration(t_ns, acc, acc_true))
                 n = self._handed_over = max(self._handed_over, self.iteration - 1) + 1
-                if self.p["iterations"] and n >= self.p["iterations"] and self.p["on_done"] == "stop":
+                if self._is_last(n) and self.p["on_done"] == "stop":
                     # the run's last iteration is handed over: no sample after it is measured, whenever its end
                     # runs.  (A slow thread held up for minutes by a same-priority process on its CPU once left
                     # 155 more indexes queued: 157 rows and announcements for a run of 3, 2026-12-24)
@@ -301,7 +301,7 @@ class SupervisorNode(FastLog, Node):
             self._boundary.position[3] = float(self.revolution + 1)
             text = yaml.safe_dump({**given, "from_revolution": self.revolution + 1}, default_flow_style=False)
             self.pub_active_path.publish(String(data=text))
-        last = self.p["iterations"] and n >= self.p["iterations"]
+        last = self._is_last(n)
         converged = self._converged()
         if (last or converged) and self.p["on_done"] == "freeze" and self.learn:
             self.learn = False
@@ -342,6 +342,10 @@ class SupervisorNode(FastLog, Node):
                 fut.add_done_callback(lambda _f: setattr(self, "done", True))
             else:
                 self.done = True
+
+    def _is_last(self, n: int) -> bool:
+        """Iteration n is the run's last (``iterations``; 0: none is)."""
+        return bool(self.p["iterations"]) and n >= self.p["iterations"]
 
     def _iteration_notes(self, n: int) -> list[str]:
         """What went wrong in iteration n (lost samples, no phase, late phase, an unlearned boundary)."""
