@@ -79,18 +79,33 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.01)
         return cond()
 
-    def call(self, srv_type, name: str, request, timeout: float = 10.0, resend: int = 0):
-        """The response (None if none came).  ``resend``: for an idempotent service, send the request again
-        this many times when no response came within ``timeout`` (a loaded machine: the server's response
-        writer can match after the request came, and that response is lost)."""
+    def call(self, srv_type, name: str, request, timeout: float = 10.0):
+        """The response (None if none came within ``timeout``)."""
         cli = self.node.create_client(srv_type, name)
         if not self.spin_until(cli.service_is_ready, timeout):
             raise TimeoutError(f"service {name} not available")
-        for _ in range(resend + 1):
-            fut = cli.call_async(request)
-            if self.spin_until(fut.done, timeout):
-                break
+        fut = cli.call_async(request)
+        self.spin_until(fut.done, timeout)
         return fut.result()
+
+    def stop_node(self, name: str, proc: subprocess.Popen, timeout: float = 30.0) -> int:
+        """Stop a node through its ``~/stop`` service (``name``: the service) and return its process's exit code.
+
+        The stop's answer is the process ending: on a loaded machine the response can be lost (the server's
+        response writer matched after the request came) while the node has stopped and gone, so a missing
+        response is asked again only while the process still runs; a response that came must say success."""
+        from std_srvs.srv import Trigger
+        for _ in range(3):
+            try:
+                r = self.call(Trigger, name, Trigger.Request())
+            except TimeoutError:          # the service is gone: so, probably, is the node
+                r = None
+            if r is not None:
+                assert r.success, r.message
+                break
+            if proc.poll() is not None:
+                break
+        return proc.wait(timeout=timeout)
 
     def metrics(self, namespace: str) -> dict:
         """Subscribe to a cell's metrics topic; returns the dict it fills: iteration -> named fields."""

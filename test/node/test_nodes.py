@@ -168,9 +168,7 @@ def test_simulator_in_lockstep_never_advances_without_a_command(env):
         assert set(ks()) - {0} == set(range(1, 51))             # advanced exactly once per command
         assert max(ks()) == 50
         assert enc[-1].position[1] > 0.0                        # the voltage moved the tool
-        r = probe.call(Trigger, "/simulator/stop", Trigger.Request(), resend=2)   # (stopping twice: the same)
-        assert r.success
-        assert proc.wait(timeout=15) == 0                       # a stopped simulator ends by itself
+        assert probe.stop_node("/simulator/stop", proc) == 0    # a stopped simulator ends by itself
     finally:
         probe.close()
         stop(proc)
@@ -216,9 +214,7 @@ def test_simulator_never_runs_more_than_the_window_ahead_of_an_acknowledger(env)
         assert max(enc) == 10 + window and firsts == list(range(11 + window))
         ack(-2)                                                 # leaving: the cell runs on without it
         assert probe.spin_until(lambda: max(enc) >= 500, 30)
-        r = probe.call(Trigger, "/simulator/stop", Trigger.Request(), resend=2)   # (a response lost: asked again)
-        assert r is not None and r.success
-        assert proc.wait(timeout=30) == 0
+        assert probe.stop_node("/simulator/stop", proc) == 0
     finally:
         probe.close()
         stop(proc)
