@@ -7,6 +7,11 @@ One run measures, one after the other, each in a fresh worker process of this mo
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``:
 
 ``lockstep``      the composed cell, lockstep (the baseline: equal to the offline experiment);
+``bare``          the host's own baseline, just before each free-running run: a bare Python loop paced
+                  as the real-time loop is (same CPU, SCHED_FIFO, collector off, sleep then spin to each
+                  100 us deadline) doing ``BARE_WORK_US`` of busy work a sample for 50 000 samples: its
+                  missed deadlines and latency say what the host allowed at that time (the issue's figure
+                  on a quiet host: 55 us of work, 0.32 % missed; 25 us, 0.05 %);
 ``free_running``  the composed cell free-running at ``--rate-factor`` in the real-time loop
                   (:mod:`fts_control.ros.realtime`), ILC-ASMC, ``--iterations``;
 ``hog``           (``--hog``) the same with a CPU hog (``while True: pass``) pinned to the other core
@@ -59,6 +64,64 @@ def _env(domain: int) -> dict:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+BARE_WORK_US = 40.0          # about the composed cell's per-sample service (p50 38-40 us here)
+BARE_SAMPLES = 50000
+
+
+def bare_loop(cpu: int, work_us: float = BARE_WORK_US, n: int = BARE_SAMPLES) -> dict:
+    """The host's baseline (see the module): deadlines missed and the latency percentiles (deadline -> work done)."""
+    import gc
+
+    from ..core.params import load as load_params
+    from ..ros.realtime import SWITCH_INTERVAL, WAKE_SWITCH_INTERVAL, RealtimeConfig, hot_cpu, os_setup, wait_until
+    cfg = RealtimeConfig.from_params(load_params("nominal"))
+    cpus = {cpu} if cpu >= 0 else hot_cpu(cfg)
+    applied = os_setup(cfg, lambda msg: print(msg, file=sys.stderr), cpus=cpus)
+    period, work = 1e-4, work_us * 1e-6
+    mono = time.monotonic
+    lat = [0.0] * n
+    gc.collect()
+    gc.disable()
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    try:
+        t0 = mono() + 0.01
+        for k in range(n):
+            deadline = t0 + k * period
+            wait_until(deadline, cfg.spin_time, wake_switch=WAKE_SWITCH_INTERVAL)
+            end = mono() + work
+            while mono() < end:
+                pass
+            lat[k] = mono() - deadline
+    finally:
+        sys.setswitchinterval(old)
+        gc.enable()
+    lat.sort()
+    missed = sum(1 for x in lat if x > period)
+    return {"work_us": work_us, "samples": n, "missed_fraction": missed / n,
+            "p50_latency_us": lat[n // 2] * 1e6, "p99_latency_us": lat[int(n * 0.99)] * 1e6,
+            "max_latency_us": lat[-1] * 1e6, "fifo": applied["fifo"], "cpu": applied["cpu"]}
+
+
+def run_bare(domain: int, cpu: int = -1, timeout: float = 120.0) -> dict:
+    cmd = [sys.executable, "-m", "fts_control.bench.realtime", "--worker", "bare", "--cpu", str(cpu)]
+    p = subprocess.run(cmd, env=_env(domain), cwd=str(ROOT), capture_output=True, text=True, timeout=timeout)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    if not lines:
+        return {"error": f"bare loop gave no report (exit {p.returncode}): {p.stderr.strip()[-300:]}"}
+    return json.loads(lines[-1])
+
+
+def _print_bare(rep: dict) -> None:
+    if "error" in rep:
+        print(f"  host baseline: {rep['error']}")
+        return
+    print(f"  host baseline (a bare loop, {rep['work_us']:.0f} us of work a sample, same pacing, SCHED_FIFO "
+          f"{rep['fifo'] or 'off'}, cpu {rep['cpu']}): deadlines missed {rep['missed_fraction'] * 100:.3f} %, "
+          f"latency p50 {rep['p50_latency_us']:.1f} us, p99 {rep['p99_latency_us']:.1f}, "
+          f"max {rep['max_latency_us']:.0f} us", flush=True)
 
 
 def worker(mode: str, iterations: int, rate: float, cpu: int) -> int:
@@ -136,6 +199,8 @@ def _print_run(name: str, rep: dict, lock_rms: float) -> None:
     print(f"  SCHED_FIFO {rep['fifo'] or 'refused/off'}, cpu {rep['cpu'] or 'any'}, mlockall {rep['mlock']}; "
           f"iterations not learned from (late): {rep['unlearned_late_iterations']}; ILC swap after "
           f"{rep['ilc_swap_samples_max']} samples at most; slow thread's longest job {rep['slow_job_max_ms']:.1f} ms")
+    print(f"  behind with a large error (core/behind.py: the gains lowered): {rep.get('behind_episodes', 0)} "
+          f"episodes, {rep.get('samples_lowered', 0)} samples")
     if rep.get("controller_faults"):
         print(f"  controller faults: {rep['controller_faults']}, the first: {rep.get('fault_reason', '')}")
     for ln in rep.get("table", []):
@@ -156,9 +221,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--separate", default="", metavar="R1,R2",
                     help="also the separate-process cell, free-running, at these rate factors")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "42") or 42))
-    ap.add_argument("--worker", choices=("lockstep", "free_running"), help=argparse.SUPPRESS)
+    ap.add_argument("--worker", choices=("lockstep", "free_running", "bare"), help=argparse.SUPPRESS)
     ap.add_argument("--cpu", type=int, default=-1, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.worker == "bare":
+        print(json.dumps(bare_loop(a.cpu)), flush=True)
+        return 0
     if a.worker:
         return worker(a.worker, a.iterations, a.rate_factor, a.cpu)
     rates = [float(x) for x in a.separate.split(",") if x.strip()]
@@ -181,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     loads["free_running"] = load()
     print(f"# free-running, real-time loop, load {loads['free_running']}", flush=True)
     cpu = 0 if a.hog else -1
+    bare = run_bare(a.domain + 1, cpu=cpu)
+    _print_bare(bare)
     free = run_worker("free_running", a.iterations, a.rate_factor, a.domain + 1, cpu=cpu)
     _print_run("free-running", free, lock_rms)
     out = {"late_fraction": free.get("late_fraction"), "missing_fraction": free.get("missing_fraction"),
@@ -188,7 +258,10 @@ def main(argv: list[str] | None = None) -> int:
            "e_rms_nm_it10": _last_true(free), "lockstep_e_rms_nm_it10": lock_rms,
            "p50_latency_us": free.get("p50_latency_us"), "p999_latency_us": free.get("p999_latency_us"),
            "unlearned_late_iterations": free.get("unlearned_late_iterations"), "load": loads,
-           "iterations": a.iterations, "rate_factor": a.rate_factor, "date": stamp}
+           "controller_faults": free.get("controller_faults"), "behind_episodes": free.get("behind_episodes"),
+           "iterations": a.iterations, "rate_factor": a.rate_factor, "date": stamp,
+           "host_baseline_missed_fraction": bare.get("missed_fraction"),
+           "host_baseline_p99_latency_us": bare.get("p99_latency_us")}
     # composed, a late command is also a missing one at the latch it missed (the DAC held): each such sample once
     bad = max(free.get("late_fraction") or 0.0, free.get("missing_fraction") or 0.0)
     out["late_or_missing_fraction"] = bad
@@ -204,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.5)
             loads["hog"] = load()
             print(f"# free-running with a CPU hog on CPU 1 (hot thread on CPU 0), load {loads['hog']}", flush=True)
+            hbare = run_bare(a.domain + 2, cpu=0)
+            _print_bare(hbare)
             hr = run_worker("free_running", a.iterations, a.rate_factor, a.domain + 2, cpu=0)
         finally:
             hog.kill()
@@ -214,8 +289,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"target with a hog: late or missing {hbad * 100:.3f} % <= {HOG_TARGET * 100:.0f} %: "
               f"{'met' if hbad <= HOG_TARGET else 'NOT met'}")
         out.update({f"hog_{k}": hr.get(k) for k in ("late_fraction", "missing_fraction", "p99_latency_us",
-                                                    "max_latency_us", "unlearned_late_iterations")})
+                                                    "max_latency_us", "unlearned_late_iterations",
+                                                    "controller_faults", "behind_episodes")})
         out["hog_e_rms_nm_it10"] = _last_true(hr)
+        out["hog_host_baseline_missed_fraction"] = hbare.get("missed_fraction")
     if a.separate:
         sep = []
         for i, r in enumerate(rates):

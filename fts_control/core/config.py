@@ -146,6 +146,17 @@ class OscillationConfig(View):
 
 
 @dataclass(frozen=True)
+class BehindConfig(View):
+    """The behind guard (:mod:`fts_control.core.behind`): lower gains while a free-running drive's samples go by."""
+
+    window: int = _p("timing.behind_window")
+    missed: int = _p("timing.behind_missed")
+    error: float = _p("timing.behind_error")
+    gain_scale: float = _p("timing.behind_gain_scale")
+    hold: int = _p("timing.behind_hold")
+
+
+@dataclass(frozen=True)
 class ReentryConfig(View):
     """Bumpless re-entry (:mod:`fts_control.core.reentry`) and the ILC's authority check."""
 

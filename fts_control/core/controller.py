@@ -40,7 +40,9 @@ from dataclasses import replace
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 from . import commissioning, laws, reference
+from .behind import ENTER, BehindGuard, BehindLimits
 from .config import (
+    BehindConfig,
     ControllerConfig,
     IlcGains,
     ModelConfig,
@@ -199,6 +201,11 @@ class Controller:
         self._notch_width = float(p["notch.width"])
         self._base_gains = self.law.gains            # the configured (live) gains, before gain_scale
         self._osc_ff = _carries_inverse(self.law)
+        # issue 12: the behind guard (core/behind.py): lower gains while a free-running drive's samples go by
+        bc = BehindConfig.from_params(p)
+        self.behind = BehindGuard(BehindLimits(bc.window, bc.missed, bc.error, bc.gain_scale, bc.hold))
+        self.behind_scale = 1.0     # the feedback gains times this while behind (with gain_scale)
+        self._behind_eta = NAN      # eta_hat when the episode began: given back at its end
         self.reset_state()
 
     @property
@@ -230,6 +237,9 @@ class Controller:
         self.u_ilc = 0.0
         self.blend.cancel()
         self.notch.reset()
+        if self.behind.lowered:           # a restart ends an episode: the gains as configured
+            self._leave_behind()
+        self.behind.reset()
         if self.osc is not None:
             self.osc.reset()
         # the loop starts off its periodic orbit: that start-up transient is not repetitive, not learned from
@@ -261,6 +271,7 @@ class Controller:
             else:
                 self.observer.coast(missed, u_out)
         self._reenter_u = float(u_out)
+        self.behind.gap(missed)
 
     def _coast_on_dac_rule(self, missed: int) -> float:
         """The observer through ``missed`` latches without a command, with what ``dac.on_missing`` put out at each;
@@ -282,10 +293,28 @@ class Controller:
         else:
             self.dac.missing()
             self.observer.coast(missed, u_out)
+        self.behind.gap(missed)
         self.it_late += missed
         self.it_samples += missed
         if self.bad_window > self._skip_record:
             self._skip_record = self.bad_window
+
+    def _enter_behind(self) -> None:
+        """Behind, with a large error (core/behind.py): the feedback gains go to ``timing.behind_gain_scale``
+        times, from the next sample on; the samples until they come back are not the law's."""
+        law = self.law
+        self._behind_eta = getattr(law, "eta_hat", NAN)
+        self.behind_scale = self.behind.limits.gain_scale
+        law.set_gains(self._scaled(self._base_gains))
+
+    def _leave_behind(self) -> None:
+        """Caught up: the gains as before the episode, eta_hat as it was then.  No re-entry (a re-base at each
+        change of gains measured no better, offline and in the loop, and each is a blend of 3 ms)."""
+        self.behind_scale = 1.0
+        self.law.set_gains(self._scaled(self._base_gains))
+        if math.isfinite(self._behind_eta):
+            self._load_eta_hat(self._behind_eta)
+        self._behind_eta = NAN
 
     def _rebase(self, u_out: float, x1: float, x2: float, yd: float, vd: float, ad: float, u_ilc: float,
                 kind: str) -> None:
@@ -442,6 +471,7 @@ class Controller:
         """
         self.it_late += 1
         self.late_marks += 1
+        self.behind.late()
         if self.bad_window > self._skip_record:
             self._skip_record = self.bad_window
         # over the interval this command was for, the drive had the command before if that one was late too (it
@@ -537,10 +567,10 @@ class Controller:
 
     # -- issue 13: the oscillation guard's verdicts ----------------------------------------------
     def _scaled(self, g: Any) -> Any:
-        """The law's gains ``g`` times :attr:`gain_scale`: the surface's shape kept (lambda1 s, lambda2 s^2),
-        its reaching gain with it (k_n, eta, eta_max by s: the loop gain k_n + eta_hat/Delta by s), or the
-        PID's gains by s."""
-        s = self.gain_scale
+        """The law's gains ``g`` times :attr:`gain_scale` and :attr:`behind_scale`: the surface's shape kept
+        (lambda1 s, lambda2 s^2), its reaching gain with it (k_n, eta, eta_max by s: the loop gain
+        k_n + eta_hat/Delta by s), or the PID's gains by s."""
+        s = self.gain_scale * self.behind_scale
         if s == 1.0:
             return g
         if isinstance(g, PidGains):
@@ -629,6 +659,10 @@ class Controller:
 
     def step(self, y: float, theta: float, omega: float) -> float:
         """Voltage for sample k from the encoder y (m), spindle angle theta (rad) and speed omega (rad/s)."""
+        if self.behind.lowered:           # a sample at the lowered gains: not the law's (not learned, counted)
+            self.it_late += 1
+            if self._skip_record < self.bad_window:
+                self._skip_record = self.bad_window
         x1, x2 = self.observer.update(y)
         path_eval = self.path.eval
         z, dz, ddz = path_eval(theta + omega * self._preview_ts)
@@ -665,7 +699,13 @@ class Controller:
         self.e = e
         self.yd = yd
         # the following error: against z + r while a blend started by an open-loop interval runs
-        self.e_follow = e - blend.eval(0.0)[0] if blending and blend.kind is REENTRY else e
+        self.e_follow = ef = e - blend.eval(0.0)[0] if blending and blend.kind is REENTRY else e
+        turn = self.behind.seen(ef if ef >= 0.0 else -ef)
+        if turn is not None:              # from the next sample on (core/behind.py)
+            if turn is ENTER:
+                self._enter_behind()
+            else:
+                self._leave_behind()
         if ilc is not None:
             self.u_ilc = ui
             u += ui * self.inv_b

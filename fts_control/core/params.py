@@ -300,6 +300,20 @@ SPECS: tuple[Spec, ...] = (
        "marked like late commands (ilc.max_bad_fraction); a longer gap re-enters the law and pauses learning for "
        "the iteration. Re-entering at every 1-2 sample skip grew into a following-error fault (README Real time); "
        "0 = every gap re-enters", 0, 100, node="controller"),
+    _s("timing.behind_window", 100, "the behind guard (core/behind.py): sample slots the controller did not "
+       "answer in time (a gap's missed samples, a late command) are counted over this many samples", 1, 100000,
+       node="controller"),
+    _s("timing.behind_missed", 10, "this many slots within timing.behind_window make the controller behind (a "
+       "stall, a drive handing it every second sample, commands a latch late in a row)", 1, 100000,
+       node="controller"),
+    _s("timing.behind_error", 1e-6, "behind, and |e_follow| at least this, m: the feedback gains are lowered "
+       "(the loop late but tracking, e ~0.1 um, keeps its gains: lowered there, e_rms went from ~0.15-0.7 to "
+       "0.3-1.4 um in the loop, README Real time)", 1e-9, 1e-3, node="controller"),
+    _s("timing.behind_gain_scale", 0.5, "the feedback gains then, times (lambda1, k_n, eta, eta_max by s, "
+       "lambda2 by s^2, the PID's by s): stable at half the rate and a latch more delay, where the full gains ran "
+       "into a following-error fault after a 2.6 ms stall; 1 = the guard off", 0.05, 1.0, node="controller"),
+    _s("timing.behind_hold", 200, "samples seen in a row on time before the gains come back (eta_hat as it was)",
+       1, 1000000, node="controller"),
     _s("realtime.deadline", 1e-4, "a command that leaves the controller later than this after its sample was "
        "latched (its stamp) misses the drive's next latch: marked late, per sample, s (one sample period); "
        "0 = no marks (a cell whose pace is not its stamps': lockstep with the wall-clock watchdog)",

@@ -786,7 +786,10 @@ class ControllerNode(FastLog, LifecycleNode):
                   "output_on": self.active and not self.safe.faulted,
                   "following_error_trips": s["following_error_trips"], "saturation_trips": s["saturation_trips"],
                   "max_following_error_um": f"{s['max_following_error'] * 1e6:.4g}", "reentries": s["reentries"],
-                  "rebases_on_limit": s["rebases_on_limit"], "refused_ilc_updates": s["refused_ilc_updates"]}
+                  "rebases_on_limit": s["rebases_on_limit"], "refused_ilc_updates": s["refused_ilc_updates"],
+                  # issue 12: episodes of the behind guard (core/behind.py), and whether one runs now
+                  "behind_episodes": c.behind.episodes, "behind_lowered": c.behind.lowered,
+                  "samples_lowered": c.behind.samples_lowered}
         values.update({f"rejected.{k}": v for k, v in s["rejected_by"].items() if v})
         ilc = c.ilc
         if ilc is not None and ilc.law == "model" and ilc.phase_adapt:

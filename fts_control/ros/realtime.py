@@ -692,4 +692,6 @@ def run(sim, ctl, sup, executor, errors, log: Callable[[str], None]) -> dict[str
             "fault_reason": ctl.safe.fault_reason if ctl.safe is not None else "",
             "ilc_swap_samples_max": core.swap_samples_max if core is not None else 0,
             "rt_throttle": share, "spin_cuts": governor.cuts, "spin_us_end": governor.spin * 1e6,
-            "slow_yields": governor.slow_yields}
+            "slow_yields": governor.slow_yields,
+            "behind_episodes": core.behind.episodes if core is not None else 0,
+            "samples_lowered": core.behind.samples_lowered if core is not None else 0}

@@ -1,0 +1,129 @@
+"""The behind guard (core/behind.py) and the loop it keeps stable, replayed on a virtual clock (fts_sim/replay.py)."""
+import math
+
+import pytest
+
+from fts_control.core import params as P
+from fts_control.core.behind import ENTER, EXIT, BehindGuard, BehindLimits
+from fts_control.core.safety import SafeController
+from fts_control.ros.realtime import trust_drive_stamps
+from fts_sim.replay import LatchReplay
+
+#: as the free-running cell sets them (fts_control/ros/cell.py): the wall-clock watchdog a host can keep
+FREE = {"safety.time_base": "wall", "safety.watchdog_timeout": 0.05, "safety.stamp_window": 0.001}
+TS = 1e-4
+K_STALL = 11350             # in iteration 3 (of 5 000 samples), after two learned revolutions
+
+
+def guard(**kw) -> BehindGuard:
+    return BehindGuard(BehindLimits(**kw))
+
+
+def test_the_guard_counts_slots_in_its_window_and_lowers_only_with_a_large_error():
+    g = guard(window=100, missed=10, error=1e-6, gain_scale=0.5, hold=5)
+    g.gap(6)
+    for _ in range(3):
+        g.late()
+    assert g.missed == 9 and not g.behind
+    assert g.seen(5e-6) is None               # 9 of 10: not behind, whatever the error
+    g.late()
+    assert g.behind
+    assert g.seen(0.5e-6) is None             # behind but tracking: the gains stay
+    assert g.seen(2e-6) is ENTER and g.lowered and g.episodes == 1
+    for _ in range(4):
+        assert g.seen(0.0) is None
+    g.late()                                  # a late command restarts the hold
+    for _ in range(4):
+        assert g.seen(0.0) is None
+    assert g.seen(0.0) is EXIT and not g.lowered and g.samples_lowered == 9   # (from the sample after ENTER)
+    for _ in range(100):                      # the window forgets
+        g.seen(0.0)
+    assert g.missed == 0 and not g.behind
+
+
+def test_the_guard_is_off_at_scale_one_and_checks_its_limits():
+    g = guard(gain_scale=1.0)
+    g.gap(1000)
+    assert not g.behind and g.seen(1.0) is None
+    for bad in ({"window": 0}, {"missed": 0}, {"error": 0.0}, {"gain_scale": 0.0}, {"gain_scale": 1.5},
+                {"hold": 0}):
+        with pytest.raises(ValueError, match="timing.behind_"):
+            BehindLimits(**bad)
+    with pytest.raises(P.ParameterError, match="timing.behind_gain_scale"):
+        P.load("nominal", overrides={"timing.behind_gain_scale": 0.0})
+
+
+def replay(cost, iterations=4, **over):
+    p = P.load("nominal", overrides={**FREE, **over})
+    safe = SafeController.from_params(p)
+    trust_drive_stamps(safe)
+    r = LatchReplay(p, safe, cost)
+    r.run(iterations * int(p["samples_per_iteration"]))
+    return r
+
+
+def stall_then_slow(stall_s, slow_s, n_slow, base_s=40e-6):
+    """One service of ``stall_s`` at K_STALL, then services of ``slow_s`` for ``n_slow`` samples after it."""
+    def cost(k):
+        if k == K_STALL:
+            return stall_s
+        if K_STALL < k <= K_STALL + n_slow:
+            return slow_s
+        return base_s
+    return cost
+
+
+@pytest.mark.parametrize("slow_us", [120, 190, 250])
+def test_a_stall_then_slow_services_no_longer_end_in_a_following_error_fault(slow_us):
+    """2026-12-24, the composed real-time loop: a 2.6 ms stall, then the controller saw every second sample; 26
+    samples after the re-entry the following error passed 25 um.  Replayed: with the full gains (the guard off)
+    it faults the same way; with the defaults it does not, and the next revolution is back at its figure."""
+    cost = stall_then_slow(2.6e-3, slow_us * 1e-6, 80)
+    off = replay(cost, **{"timing.behind_gain_scale": 1.0})
+    assert off.first_fault is not None and "following error" in off.first_fault[1]
+    on = replay(cost)
+    assert on.first_fault is None, on.first_fault
+    ctrl = on.safe.controller
+    assert ctrl.behind.episodes >= 1 and not ctrl.behind.lowered
+    assert ctrl.law.gains == ctrl._base_gains             # the gains came back as configured
+    e = on.e_rms()
+    assert e[2] < 2e-6 and e[3] < 10e-9, [x * 1e9 for x in e]
+
+
+def test_a_drive_handing_over_every_second_sample_keeps_the_loop_stable():
+    """No stall: 400 services of 190 us (the controller sees every second sample, its commands a latch late)."""
+    def cost(k):
+        return 190e-6 if K_STALL <= k < K_STALL + 800 else 40e-6
+    off = replay(cost, **{"timing.behind_gain_scale": 1.0})
+    assert off.first_fault is not None
+    on = replay(cost)
+    assert on.first_fault is None, on.first_fault
+    e = on.e_rms()
+    assert e[2] < 1e-6 and e[3] < 10e-9, [x * 1e9 for x in e]
+
+
+def test_scattered_late_services_change_nothing():
+    """Late services one at a time (0.4 % of them 250 us: one or two latches missed each, as on a quiet host) never
+    make the controller behind: bit for bit the numbers of the guard off."""
+    import random
+    rng = random.Random(3)
+    plan = [250e-6 if rng.random() < 0.004 else 40e-6 for _ in range(12000)]
+    def cost(k):
+        return plan[k] if k < len(plan) else 40e-6
+    on, off = replay(cost, iterations=2), replay(cost, iterations=2, **{"timing.behind_gain_scale": 1.0})
+    assert on.missing > 20 and on.safe.controller.behind.episodes == 0
+    assert on.e_rms() == off.e_rms()
+    assert all(math.isfinite(x) for x in on.e_rms())
+
+
+def test_eta_hat_comes_back_as_it_was_when_the_episode_began():
+    p = P.load("nominal", overrides=FREE)
+    safe = SafeController.from_params(p)
+    ctrl = safe.controller
+    eta0 = ctrl.law.eta_hat = 4.0
+    ctrl._enter_behind()
+    assert ctrl.law.eta_max == pytest.approx(0.5 * ctrl._base_gains.eta_max) and ctrl.law.eta_hat <= ctrl.law.eta_max
+    assert ctrl.law.k_n == pytest.approx(0.5 * ctrl._base_gains.k_n)
+    assert ctrl.law.lambda2 == pytest.approx(0.25 * ctrl._base_gains.lambda2)
+    ctrl._leave_behind()
+    assert ctrl.law.gains == ctrl._base_gains and ctrl.law.eta_hat == eta0
