@@ -842,6 +842,10 @@ class ControllerNode(FastLog, LifecycleNode):
                                                  f"{values.get('ilc_gain_cut', '-')}): the rig answers it far more "
                                                  "than the model there; identify the rig and load its file (README, "
                                                  "Commissioning)")
+        elif c.behind.episodes:
+            level, msg = DiagnosticStatus.WARN, (f"behind the drive with a large error {c.behind.episodes} times: "
+                                                 f"feedback gains lowered for {c.behind.samples_lowered} samples "
+                                                 "(core/behind.py; the host does not give the loop its time)")
         elif self.skipped_boundaries:
             level, msg = DiagnosticStatus.WARN, (f"{self.skipped_boundaries} boundaries did not learn "
                                                  f"(last: {self.last_skip})")
