@@ -15,7 +15,10 @@ and the next iteration is back at its figure.
 
 What it counts.  The sample slots the controller did not answer in time within the last
 ``timing.behind_window`` samples: a gap's missed samples (the input guard measures them from the stamps)
-and each command that left after the drive's next latch (the controller's own late mark).  When they reach
+and each command that left after the drive's next latch (the controller's own late mark).  A gap counts only
+when none of its samples reached the controller (the drive went on without it, or they were lost): samples the
+input guard rejected are held, not late, and a peer's burst of garbage must not lower the gains (the fault
+campaign's bad-input case had 5 episodes before this rule).  When they reach
 ``timing.behind_missed`` the controller is *behind*: the feedback gains go to
 ``timing.behind_gain_scale`` times their value (the oscillation guard's shape: lambda1, k_n, eta,
 eta_max by s, lambda2 by s^2; the PID's gains by s), with a bumpless re-entry.  After

@@ -271,7 +271,6 @@ class Controller:
             else:
                 self.observer.coast(missed, u_out)
         self._reenter_u = float(u_out)
-        self.behind.gap(missed)
 
     def _coast_on_dac_rule(self, missed: int) -> float:
         """The observer through ``missed`` latches without a command, with what ``dac.on_missing`` put out at each;
@@ -293,7 +292,6 @@ class Controller:
         else:
             self.dac.missing()
             self.observer.coast(missed, u_out)
-        self.behind.gap(missed)
         self.it_late += missed
         self.it_samples += missed
         if self.bad_window > self._skip_record:

@@ -148,6 +148,10 @@ class SafeController:
         ctrl = self.controller
         if self._last_good_stamp >= 0 and stamp_ns - self._last_good_stamp > self._gap_ns:
             missed = int(round((stamp_ns - self._last_good_stamp) / self._ts_ns)) - 1
+            if missed > 0 and self.held == self._held_at_good:
+                # slots that never reached this controller (a drive that went on without it, samples lost), not
+                # samples it rejected: the behind guard counts them (core/behind.py)
+                ctrl.behind.gap(missed)
             if 0 < missed <= self._short_gap:
                 # a drive that skipped a sample or two while the controller was late: the DAC held the output,
                 # the observer coasts through, the law goes on; the samples count as not the law's

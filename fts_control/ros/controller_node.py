@@ -842,10 +842,6 @@ class ControllerNode(FastLog, LifecycleNode):
                                                  f"{values.get('ilc_gain_cut', '-')}): the rig answers it far more "
                                                  "than the model there; identify the rig and load its file (README, "
                                                  "Commissioning)")
-        elif c.behind.episodes:
-            level, msg = DiagnosticStatus.WARN, (f"behind the drive with a large error {c.behind.episodes} times: "
-                                                 f"feedback gains lowered for {c.behind.samples_lowered} samples "
-                                                 "(core/behind.py; the host does not give the loop its time)")
         elif self.skipped_boundaries:
             level, msg = DiagnosticStatus.WARN, (f"{self.skipped_boundaries} boundaries did not learn "
                                                  f"(last: {self.last_skip})")
@@ -854,6 +850,10 @@ class ControllerNode(FastLog, LifecycleNode):
                                                  f"{self.late_iterations} iterations above realtime.warn_late_fraction "
                                                  f"{self._warn_late:g}, {c.unlearned_late} not learned from "
                                                  f"(ilc.max_bad_fraction {c.max_bad_fraction:g})")
+        elif c.behind.episodes:
+            level, msg = DiagnosticStatus.WARN, (f"behind the drive with a large error {c.behind.episodes} times: "
+                                                 f"feedback gains lowered for {c.behind.samples_lowered} samples "
+                                                 "(core/behind.py; the host does not give the loop its time)")
         elif self.spindle.late or self.spindle.timeouts:
             level, msg = DiagnosticStatus.WARN, (f"{self.spindle.late} phase messages came after the sample they "
                                                  f"cover, {self.spindle.timeouts} waits timed out")

@@ -127,3 +127,29 @@ def test_eta_hat_comes_back_as_it_was_when_the_episode_began():
     assert ctrl.law.lambda2 == pytest.approx(0.25 * ctrl._base_gains.lambda2)
     ctrl._leave_behind()
     assert ctrl.law.gains == ctrl._base_gains and ctrl.law.eta_hat == eta0
+
+
+def test_samples_the_guard_rejected_are_not_slots_gone_by():
+    """A peer's burst of garbage (NaN samples: rejected, the output held) is not the controller being late; slots
+    that never reached it (a drive that went on without it) are.  The fault campaign's bad-input case had five
+    episodes before this rule."""
+    def feed(skip_nan, skip_unseen):
+        p = P.load("nominal", overrides=FREE)
+        safe = SafeController.from_params(p)
+        trust_drive_stamps(safe)
+        from fts_sim.plant import FtsPlant
+        plant = FtsPlant(p)
+        for k in range(230):                  # (the window, 100 samples, still holds the gap)
+            y = plant.measure()
+            sp = plant.spindle
+            if 200 <= k < 200 + skip_unseen:
+                u = safe.u                    # never handed over: the drive latched it without this controller
+            else:
+                if 200 <= k < 200 + skip_nan:
+                    y = float("nan")
+                u = safe.step(y, sp.theta, sp.omega, k * 100_000, k * TS)
+            plant.apply(u)
+        return safe
+    assert feed(15, 0).controller.behind.missed == 0
+    unseen = feed(0, 15)
+    assert unseen.controller.behind.missed == 15 and unseen.short_gaps == 0 and unseen.reentries == 1
