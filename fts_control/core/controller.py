@@ -297,6 +297,11 @@ class Controller:
         if self.bad_window > self._skip_record:
             self._skip_record = self.bad_window
 
+    def gone_by(self, missed: int) -> None:
+        """``missed`` sample slots went by without reaching this controller (not rejected: never handed over, or
+        lost): counted by the behind guard (core/behind.py).  Called before the gap's coast or re-entry."""
+        self.behind.gap(missed)
+
     def _enter_behind(self) -> None:
         """Behind, with a large error (core/behind.py): the feedback gains go to ``timing.behind_gain_scale``
         times, from the next sample on; the samples until they come back are not the law's."""

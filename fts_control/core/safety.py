@@ -151,7 +151,7 @@ class SafeController:
             if missed > 0 and self.held == self._held_at_good:
                 # slots that never reached this controller (a drive that went on without it, samples lost), not
                 # samples it rejected: the behind guard counts them (core/behind.py)
-                ctrl.behind.gap(missed)
+                ctrl.gone_by(missed)
             if 0 < missed <= self._short_gap:
                 # a drive that skipped a sample or two while the controller was late: the DAC held the output,
                 # the observer coasts through, the law goes on; the samples count as not the law's

@@ -67,6 +67,7 @@ class Stub:
         self.e = self.e_follow = 0.0
         self.limited = NOT_LIMITED
         self.reentered = []
+        self.gone = []              # slots gone by unseen, as told to the behind guard
         self.rebases = self.refused_updates = 0
 
     def step(self, y, theta, omega):
@@ -83,6 +84,9 @@ class Stub:
 
     def reenter(self, u, missed=0, unanswered=False):
         self.reentered.append((u, missed))
+
+    def gone_by(self, missed):
+        self.gone.append(missed)
 
 
 def safe_on(trace, **ov):
@@ -138,7 +142,7 @@ def test_a_gap_coasts_and_reenters_and_reactivation_rearms_the_watchdog():
                                                                "safety.stamp_window": 0.1})
     feed(s, 5)
     feed(s, 5, k0=65)                                   # samples 6..65 lost
-    assert ctrl.reentered == [(s.u, 60)] and not s.faulted
+    assert ctrl.reentered == [(s.u, 60)] and ctrl.gone == [60] and not s.faulted      # (lost: told to the behind guard)
     s, ctrl = safe_on([(0.0, NOT_LIMITED)] * 100)
     feed(s, 5)
     s.reactivate()                                      # after a deactivate: the stamps went on meanwhile
