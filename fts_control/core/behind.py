@@ -38,47 +38,25 @@ for every sample it steps; each returns the transition, if any.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+
+from .config import BehindConfig
 
 ENTER = "enter"
 EXIT = "exit"
-
-
-@dataclass(frozen=True)
-class BehindLimits:
-    window: int = 100         # samples (timing.behind_window)
-    missed: int = 10          # slots not answered in time within the window: the controller is behind
-    error: float = 1e-6       # |e_follow| (m) that, behind, lowers the gains (timing.behind_error)
-    gain_scale: float = 0.5   # the feedback gains then (1: the guard is off)
-    hold: int = 200           # samples seen in a row, no gap, before the gains come back
-
-    def __post_init__(self) -> None:
-        if self.window < 1:
-            raise ValueError(f"timing.behind_window {self.window}: must be >= 1 sample")
-        if self.missed < 1:
-            raise ValueError(f"timing.behind_missed {self.missed}: must be >= 1 sample")
-        if not self.error > 0.0:
-            raise ValueError(f"timing.behind_error {self.error}: must be > 0 m")
-        if not 0.0 < self.gain_scale <= 1.0:
-            raise ValueError(f"timing.behind_gain_scale {self.gain_scale}: must be in (0, 1]")
-        if self.hold < 1:
-            raise ValueError(f"timing.behind_hold {self.hold}: must be >= 1 sample")
-
-    @property
-    def enabled(self) -> bool:
-        return self.gain_scale < 1.0
 
 
 class BehindGuard:
     """Counts the sample slots not answered in time over a sliding window of samples; says when the gains must
     come down (behind, and the error large) and when they may go back up (caught up)."""
 
-    def __init__(self, limits: BehindLimits) -> None:
+    def __init__(self, limits: BehindConfig) -> None:
+        """``limits``: the ``timing.behind_*`` parameters (validated in the table: core/params.py)."""
         self.limits = limits
         self.k = 0                     # samples stepped (the window's clock)
         self._gaps: deque[tuple[int, int]] = deque()   # (k at the gap, slots missed)
         self.missed = 0                # slots not answered in time within the window
-        self._threshold = limits.missed if limits.enabled else 1 << 62
+        # timing.behind_gain_scale 1: the guard is off (never behind)
+        self._threshold = limits.missed if limits.gain_scale < 1.0 else 1 << 62
         self.lowered = False           # the gains are down (an episode runs)
         self._clean = 0                # samples seen in a row without a gap or a late command, while lowered
         self.episodes = 0              # episodes: times the gains came down

@@ -40,7 +40,7 @@ from dataclasses import replace
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 from . import commissioning, laws, reference
-from .behind import ENTER, BehindGuard, BehindLimits
+from .behind import ENTER, BehindGuard
 from .config import (
     BehindConfig,
     ControllerConfig,
@@ -202,8 +202,7 @@ class Controller:
         self._base_gains = self.law.gains            # the configured (live) gains, before gain_scale
         self._osc_ff = _carries_inverse(self.law)
         # issue 12: the behind guard (core/behind.py): lower gains while a free-running drive's samples go by
-        bc = BehindConfig.from_params(p)
-        self.behind = BehindGuard(BehindLimits(bc.window, bc.missed, bc.error, bc.gain_scale, bc.hold))
+        self.behind = BehindGuard(BehindConfig.from_params(p))
         self.behind_scale = 1.0     # the feedback gains times this while behind (with gain_scale)
         self._behind_eta = NAN      # eta_hat when the episode began: given back at its end
         self.reset_state()

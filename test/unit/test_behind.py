@@ -4,7 +4,8 @@ import math
 import pytest
 
 from fts_control.core import params as P
-from fts_control.core.behind import ENTER, EXIT, BehindGuard, BehindLimits
+from fts_control.core.behind import ENTER, EXIT, BehindGuard
+from fts_control.core.config import BehindConfig
 from fts_control.core.safety import SafeController
 from fts_control.ros.realtime import trust_drive_stamps
 from fts_sim.replay import LatchReplay
@@ -16,7 +17,9 @@ K_STALL = 11350             # in iteration 3 (of 5 000 samples), after two learn
 
 
 def guard(**kw) -> BehindGuard:
-    return BehindGuard(BehindLimits(**kw))
+    """The guard on the table's values, ``kw`` overriding ``timing.behind_<name>``."""
+    p = P.load("nominal", overrides={f"timing.behind_{k}": v for k, v in kw.items()})
+    return BehindGuard(BehindConfig.from_params(p))
 
 
 def test_the_guard_counts_slots_in_its_window_and_lowers_only_with_a_large_error():
@@ -45,12 +48,10 @@ def test_the_guard_is_off_at_scale_one_and_checks_its_limits():
     g = guard(gain_scale=1.0)
     g.gap(1000)
     assert not g.behind and g.seen(1.0) is None
-    for bad in ({"window": 0}, {"missed": 0}, {"error": 0.0}, {"gain_scale": 0.0}, {"gain_scale": 1.5},
-                {"hold": 0}):
-        with pytest.raises(ValueError, match="timing.behind_"):
-            BehindLimits(**bad)
-    with pytest.raises(P.ParameterError, match="timing.behind_gain_scale"):
-        P.load("nominal", overrides={"timing.behind_gain_scale": 0.0})
+    for name, bad in (("window", 0), ("missed", 0), ("error", 0.0), ("gain_scale", 0.0), ("gain_scale", 1.5),
+                      ("hold", 0)):
+        with pytest.raises(P.ParameterError, match=f"timing.behind_{name}"):
+            guard(**{name: bad})
 
 
 def replay(cost, iterations=4, **over):
