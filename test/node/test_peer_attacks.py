@@ -28,7 +28,11 @@ TS_NS = 100_000
 W = 2 * math.pi * 2.0            # 120 rpm
 PHASE_EVERY = 10                 # the probe's spindle phase: every 10 samples
 WAIT = 90.0                      # s: the overall timeout of a wait for an event (a loaded host is slow)
-CTL = ["--ros-args", "--params-file", scenario(), "-p", "safety.supervisor_node:=/probe"]   # the probe supervises
+# the probe supervises; the wall-clock liveness watchdog (3 s) is not what this file tests, and a starved host
+# stopped the probe for longer between two streams of samples (test_node_mode_takes_the_phase_of_the_named_spindle_
+# node_only, CI of 2026-12-24: faults 1, every answer from sample 400 on the held output)
+CTL = ["--ros-args", "--params-file", scenario(), "-p", "safety.supervisor_node:=/probe",
+       "-p", "safety.liveness_timeout:=60.0"]
 
 
 @pytest.fixture
@@ -318,7 +322,7 @@ def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
         # (failed twice in full suites on 2026-12-23, every answer from 400 on off, never alone: say what it saw)
         assert not off, ([(k, by_k[k].position[0], 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi))))
                           for k in off[:5]], len(off), {k: v[k] for k in sorted(v) if "phase" in k or "spindle" in k
-                                                        or k in ("state", "samples", "rejected_inputs", "faults")})
+                                                        or k in ("state", "samples", "rejected_inputs", "faults", "fault_reason")})
     finally:
         machine.close()
         d.close()
