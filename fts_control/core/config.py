@@ -143,6 +143,7 @@ class OscillationConfig(View):
     max_notches: int = _p("oscillation.max_notches")
     gain_step: float = _p("oscillation.gain_step")
     min_gain_scale: float = _p("oscillation.min_gain_scale")
+    delay_search: int = _p("oscillation.delay_search")
 
 
 @dataclass(frozen=True)

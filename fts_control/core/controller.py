@@ -54,8 +54,9 @@ from .config import (
     ReentryConfig,
 )
 from .dac_fallback import DacFallback
+from .delay_check import explaining_delay
 from .ilc import IlcMemory
-from .learning_filter import SlidingLaw, frequency_response, loop_matrices
+from .learning_filter import PidLaw, SlidingLaw, frequency_response, loop_matrices
 from .notch import Notch
 from .observer import DelayPredictor
 from .oscillation import Oscillation, OscillationGuard
@@ -66,6 +67,8 @@ PI = math.pi
 #: samples after a (re)start whose error is not learned from (the closed loop's start-up transient: ~60 samples)
 START_SKIP = 100
 NAN = math.nan
+#: the most samples of computation delay the predictor predicts across (``delay_comp_samples``'s range)
+MAX_DELAY = 5
 
 
 class ControllerState(NamedTuple):
@@ -146,7 +149,8 @@ class Controller:
         self.ilc: IlcMemory | None = None
         if cfg.law == "ilc_asmc":
             self.ilc = IlcMemory(cfg.samples_per_iteration, ts, IlcGains.from_params(p))
-        self.observer = DelayPredictor(model, ts, ObserverConfig.from_params(p))
+        self._obs_cfg = ObserverConfig.from_params(p)
+        self.observer = DelayPredictor(model, ts, self._obs_cfg)
         self.notch = commissioning.notches(p)        # in the command path, before the output stage
         self._model, self._plant_delay = model, int(p["delay_comp_samples"])
         self._designed_k = math.nan                  # loop gain the learning filter was computed at
@@ -198,6 +202,8 @@ class Controller:
         self.oscillation_count = 0
         self.unlearned_oscillation = 0      # iterations not learned from because the loop oscillated in them
         self._osc_taint = False
+        self._delay_pending: int | None = None      # a delay the guard found: predicted across after this sample
+        self.delay_found: list[tuple[int, int]] = []    # (from, to) samples of delay compensation, each change
         self._notch_width = float(p["notch.width"])
         self._base_gains = self.law.gains            # the configured (live) gains, before gain_scale
         self._osc_ff = _carries_inverse(self.law)
@@ -600,6 +606,10 @@ class Controller:
             self.notch.sections.append(notch)
             self.auto_notch_hz.append(hit.freq_hz)
             action = f"notch at {hit.freq_hz:.0f} Hz"
+        elif (d := self._delay_explaining(hit)) is not None:
+            self._delay_pending = d
+            action = (f"delay compensation {self.observer.delay} -> {d} samples (the loop's model on {d} samples "
+                      f"of delay oscillates there)")
         elif self.gain_scale * oc.gain_step >= oc.min_gain_scale * (1.0 - 1e-9):
             self.gain_scale *= oc.gain_step
             self.law.set_gains(self._scaled(self._base_gains))
@@ -610,6 +620,37 @@ class Controller:
             action = f"none: the gains are at oscillation.min_gain_scale {oc.min_gain_scale:g}"
         self.oscillations = (self.oscillations + [(hit, action)])[-20:]
         self._tainted = self._osc_taint = True
+        self._designed_k = math.nan
+        self._design_learning()
+
+    def _linear_law(self) -> SlidingLaw | PidLaw:
+        """The law as it runs now, linearised (inside the boundary layer: k = k_n + eta_hat/Delta)."""
+        law = self.law
+        if isinstance(law, laws.Smc):
+            return SlidingLaw(law.lambda1, law.lambda2, law.k_n + getattr(law, "eta_hat", law.eta) / law.boundary)
+        return PidLaw(law.kp, law.ki, law.kd)
+
+    def _delay_explaining(self, hit: Oscillation) -> int | None:
+        """The computation delay that explains ``hit`` (core/delay_check.py), or None."""
+        search = min(int(self.osc_cfg.delay_search), MAX_DELAY - self.observer.delay)
+        if search <= 0:
+            return None
+        return explaining_delay(self._model, self.ts, self._obs_cfg, self._linear_law(), self.notch,
+                                self.observer.delay, hit.freq_hz, search).delay
+
+    def _apply_delay(self) -> None:
+        """Predict across the delay the guard found, from the next sample: the predictor carries its state over
+        (:meth:`DelayPredictor.resized`), the preview moves with it, the law re-enters, the learning filter is
+        recomputed on the loop that results."""
+        d, self._delay_pending = self._delay_pending, None
+        old = self.observer
+        self.delay_found.append((old.delay, d))
+        self.observer = old.resized(d, self.u)
+        self._preview_ts += (d - old.delay) * self.ts
+        self._plant_delay = d
+        self._obs_cfg = replace(self._obs_cfg, delay_samples=d)
+        if old.started:
+            self.reenter(self.u)
         self._designed_k = math.nan
         self._design_learning()
 
@@ -747,4 +788,6 @@ class Controller:
         self._dac_before = self.dac.state()
         self.dac.put(u)                   # on at the next latch (unless mark_late says it came after it)
         self.observer.commit(u)
+        if self._delay_pending is not None:
+            self._apply_delay()
         return u

@@ -21,6 +21,7 @@ floats (~1 us).
 """
 from __future__ import annotations
 
+import copy
 from collections import deque
 from typing import Sequence
 
@@ -145,6 +146,21 @@ class DelayPredictor:
                 sent.append(ui)
                 sent.popleft()
         self.x = [x0, x1, x2]
+
+    def resized(self, delay: int, u_last: float) -> "DelayPredictor":
+        """A copy that predicts across ``delay`` samples, from this one's state after a :meth:`commit`.
+
+        The rig was found to delay its commands by ``delay`` samples (core/delay_check.py): the commands in flight
+        are this one's, the oldest repeated in front for a longer delay (``u_last``, the last committed, where this
+        one has none), the newest kept for a shorter one.  The prior is kept as it is: the law re-enters from it
+        (core/reentry.py), so the small error of the change is the re-entry's, not a bump."""
+        new = copy.copy(self)
+        new.delay = d = int(delay)
+        sent = list(self._sent) if self.delay else [float(u_last)]
+        sent = [sent[0]] * max(0, d - len(sent)) + sent
+        new._sent = deque(sent[len(sent) - d:] if d else [])
+        new.x = list(self.x)
+        return new
 
     @property
     def estimate(self) -> tuple[float, float, float]:

@@ -288,6 +288,11 @@ SPECS: tuple[Spec, ...] = (
     _s("oscillation.gain_step", 0.7, "each oscillation below the split scales the feedback by this: lambda1, "
        "k_n, eta, eta_max by s, lambda2 by s^2 (the surface's shape kept), the PID gains by s", 0.1, 0.95,
        node="controller"),
+    _s("oscillation.delay_search", 2, "an oscillation below the split: first asked whether the rig has up to "
+       "this many samples more computation delay than delay_comp_samples (core/delay_check.py: the loop's model "
+       "on that delay oscillates at its frequency, and is stable predicting across it); if so the controller "
+       "predicts across that delay (preview_samples with it) instead of lowering the gains; 0 = off",
+       0, 4, node="controller"),
     _s("oscillation.min_gain_scale", 0.1, "the feedback is not scaled below this; an oscillation after it is "
        "left to the safety layer (saturation trip)", 0.01, 1.0, node="controller"),
     _s("reentry.blend_time", 3e-3, "bumpless re-entry (core/reentry.py): after an open-loop interval or a "

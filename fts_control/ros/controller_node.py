@@ -804,7 +804,8 @@ class ControllerNode(FastLog, LifecycleNode):
         self._log_oscillations(c)
         if c.osc is not None:       # issue 13: the oscillation guard, and what it changed on this rig
             values.update(oscillations=c.oscillation_count, gain_scale=f"{c.gain_scale:.4g}",
-                          auto_notch_hz=" ".join(f"{f:.0f}" for f in c.auto_notch_hz) or "-")
+                          auto_notch_hz=" ".join(f"{f:.0f}" for f in c.auto_notch_hz) or "-",
+                          delay_comp_samples=c.observer.delay)       # (the guard may have found more delay)
             if c.oscillations:
                 hit, action = c.oscillations[-1]
                 values["last_oscillation"] = f"{hit.freq_hz:.0f} Hz, {hit.rms_v:.3g} V rms: {action}"

@@ -320,9 +320,10 @@ def test_node_mode_takes_the_phase_of_the_named_spindle_node_only(env):
         off = [k for k in after
                if abs(by_k[k].position[0] - 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi)))) > 1e-12]
         # (failed twice in full suites on 2026-12-23, every answer from 400 on off, never alone: say what it saw)
+        keys = ("state", "samples", "rejected_inputs", "faults", "fault_reason")
         assert not off, ([(k, by_k[k].position[0], 20e-6 * math.sin(20 * ((W * k * 1e-4) % (2 * math.pi))))
                           for k in off[:5]], len(off), {k: v[k] for k in sorted(v) if "phase" in k or "spindle" in k
-                                                        or k in ("state", "samples", "rejected_inputs", "faults", "fault_reason")})
+                                                        or k in keys})
     finally:
         machine.close()
         d.close()

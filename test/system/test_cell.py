@@ -168,7 +168,8 @@ def test_parameters_and_services_answer_during_a_run():
 
 def test_composed_on_a_rig_with_more_delay_catches_its_oscillation_as_offline():
     """Two samples of computation delay, the defaults not commissioned (issue 13): the controller's oscillation
-    guard lowers its gains at the same sample as offline, the numbers equal the offline run's, and it says so."""
+    guard finds the delay (core/delay_check.py) at the same sample as offline and predicts across it, the numbers
+    equal the offline run's, and it says so."""
     over = {"plant.delay_samples": 2}
     got, out = run_cell(isolated_env(), ["--ros-args", "-p", "plant.delay_samples:=2"], namespace="axis_d")
     ref = list(run(P.load("nominal", overrides={"law": "ilc_asmc", **over}), ITER))
@@ -177,6 +178,6 @@ def test_composed_on_a_rig_with_more_delay_catches_its_oscillation_as_offline():
         g = got[m.iteration]
         assert g["e_rms_true_nm"] == pytest.approx(m.e_rms_nm, rel=1e-9), out
         assert g["e_max_true_nm"] == pytest.approx(m.e_max_nm, rel=1e-9), out
-    assert re.search(r"the loop oscillated at 6\d\d Hz .*: feedback gains x0.7", out), out
+    assert re.search(r"the loop oscillated at 6\d\d Hz .*: delay compensation 1 -> 2 samples", out), out
     # the boundary it did not learn at is said, with its reason (no silent loss, issue 11)
     assert re.search(r"boundaries did not learn \(last: boundary 1 .*: the loop oscillated in the iteration", out), out

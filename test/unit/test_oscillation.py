@@ -95,10 +95,28 @@ def test_an_unidentified_lightly_damped_mode_gets_a_notch():
     assert action.startswith("notch at") and hit.sample < 1000
 
 
-def test_more_delay_than_predicted_lowers_the_gains_and_live_gains_keep_it():
-    """Two samples of delay on a controller that predicts one: the loop oscillates at ~610 Hz, inside the
-    feedback band, so the gains are scaled (the surface's shape kept); a live gain change keeps the scale."""
-    over = {"plant.delay_samples": 2, "law": "ilc_asmc"}
+@pytest.mark.parametrize("law", ["smc", "asmc", "ilc_asmc"])
+def test_more_delay_than_predicted_is_found_and_predicted_across(law):
+    """Two samples of delay on a controller that predicts one: the loop oscillates at ~610 Hz, which the loop's
+    model on two samples of delay explains (core/delay_check.py): the controller then predicts across two,
+    the preview one sample further, gains as configured; never on the clamp, and the sliding laws track better
+    than the PID there (the grid's ranking; with the gains lowered instead SMC and ASMC were 686 and 529 nm
+    against the PID's 320)."""
+    over = {"plant.delay_samples": 2, "law": law}
+    c, rms = run(over)
+    (hit, action), = c.oscillations
+    assert 500.0 < hit.freq_hz < 750.0 and action.startswith("delay compensation 1 -> 2 samples"), c.oscillations
+    assert c.observer.delay == 2 and c._plant_delay == 2 and c.delay_found == [(1, 2)]
+    assert c._preview_ts == pytest.approx(2.25e-4) and c.gain_scale == 1.0 and c.output.clamped == 0
+    _, rms_pid = run({**over, "law": "pid"})
+    assert rms[-1] < rms_pid[-1], (rms, rms_pid)
+    assert rms[-1] < (50e-9 if law == "ilc_asmc" else 250e-9), rms     # (3 iterations)
+
+
+def test_more_delay_than_predicted_lowers_the_gains_with_the_delay_search_off():
+    """``oscillation.delay_search`` 0: the verdict is not explained, so the gains are scaled (the surface's shape
+    kept); a live gain change keeps the scale."""
+    over = {"plant.delay_samples": 2, "law": "ilc_asmc", "oscillation.delay_search": 0}
     c, rms = run(over)
     assert c.gain_scale == pytest.approx(0.7) and not c.auto_notch_hz and c.output.clamped == 0
     p = P.load("nominal", overrides=over)
