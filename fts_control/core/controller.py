@@ -149,8 +149,7 @@ class Controller:
         self.ilc: IlcMemory | None = None
         if cfg.law == "ilc_asmc":
             self.ilc = IlcMemory(cfg.samples_per_iteration, ts, IlcGains.from_params(p))
-        self._obs_cfg = ObserverConfig.from_params(p)
-        self.observer = DelayPredictor(model, ts, self._obs_cfg)
+        self.observer = DelayPredictor(model, ts, ObserverConfig.from_params(p))
         self.notch = commissioning.notches(p)        # in the command path, before the output stage
         self._model, self._plant_delay = model, int(p["delay_comp_samples"])
         self._designed_k = math.nan                  # loop gain the learning filter was computed at
@@ -635,8 +634,8 @@ class Controller:
         search = min(int(self.osc_cfg.delay_search), MAX_DELAY - self.observer.delay)
         if search <= 0:
             return None
-        return explaining_delay(self._model, self.ts, self._obs_cfg, self._linear_law(), self.notch,
-                                self.observer.delay, hit.freq_hz, search).delay
+        return explaining_delay(self._model, self.ts, self.observer, self._linear_law(), self.notch,
+                                hit.freq_hz, search).delay
 
     def _apply_delay(self) -> None:
         """Predict across the delay the guard found, from the next sample: the predictor carries its state over
@@ -648,7 +647,6 @@ class Controller:
         self.observer = old.resized(d, self.u)
         self._preview_ts += (d - old.delay) * self.ts
         self._plant_delay = d
-        self._obs_cfg = replace(self._obs_cfg, delay_samples=d)
         if old.started:
             self.reenter(self.u)
         self._designed_k = math.nan

@@ -33,12 +33,10 @@ Pure maths on the controller's own model: no state, no rclpy.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
 
-from .config import ObserverConfig
 from .learning_filter import PidLaw, SlidingLaw, loop_matrices
 from .model import SecondOrderModel
 from .notch import NotchChain
@@ -66,14 +64,17 @@ def dominant(a: np.ndarray, ts: float) -> tuple[float, float]:
     return float(abs(ev[i])), abs(float(np.angle(ev[i]))) / (2.0 * math.pi * ts)
 
 
-def explaining_delay(model: SecondOrderModel, ts: float, obs_cfg: ObserverConfig, law: SlidingLaw | PidLaw,
-                     notch: NotchChain | None, delay_now: int, freq_hz: float, search: int) -> DelayVerdict:
-    """The smallest plant delay in ``delay_now`` + 1 ... + ``search`` samples that explains an oscillation at
-    ``freq_hz`` of the loop with ``law`` (the module docstring's three conditions)."""
+def explaining_delay(model: SecondOrderModel, ts: float, observer: DelayPredictor, law: SlidingLaw | PidLaw,
+                     notch: NotchChain | None, freq_hz: float, search: int) -> DelayVerdict:
+    """The smallest plant delay in ``observer.delay`` + 1 ... + ``search`` samples that explains an oscillation at
+    ``freq_hz`` of the loop with ``law`` and the controller's ``observer`` (the module docstring's three
+    conditions).  The predictors across other delays are copies of ``observer`` (its Kalman gain does not depend on
+    the delay: computing it again was 10 of the check's 11 ms)."""
     tried: list[tuple[int, int, float, float]] = []
     if search <= 0 or not (freq_hz > 0.0):
         return DelayVerdict(None, ())
-    now = DelayPredictor(model, ts, replace(obs_cfg, delay_samples=int(delay_now)))
+    delay_now = int(observer.delay)
+    now = observer.resized(delay_now, 0.0)
 
     def probe(obs: DelayPredictor, dp: int) -> tuple[float, float]:
         a, _, _ = loop_matrices(model, ts, obs, law, dp, notch)
@@ -87,7 +88,7 @@ def explaining_delay(model: SecondOrderModel, ts: float, obs_cfg: ObserverConfig
         rho, f = probe(now, d)
         if rho < NEAR or abs(f - freq_hz) > MATCH * freq_hz:
             continue
-        fixed = DelayPredictor(model, ts, replace(obs_cfg, delay_samples=d))
+        fixed = observer.resized(d, 0.0)
         if probe(fixed, d)[0] < NEAR:
             return DelayVerdict(d, tuple(tried))
     return DelayVerdict(None, tuple(tried))

@@ -14,15 +14,16 @@ TS = 1e-4
 def rig():
     p = P.load("nominal")
     law = SlidingLaw(p["smc.lambda1"], p["smc.lambda2"], p["smc.k_n"])     # eta_hat 0: the start of a run
-    return ModelConfig.from_params(p).model, ObserverConfig.from_params(p), law
+    model = ModelConfig.from_params(p).model
+    return model, DelayPredictor(model, TS, ObserverConfig.from_params(p)), law
 
 
 def test_two_samples_explain_the_610_hz_oscillation(rig):
     """The grid's delay-2 point oscillated at 612 Hz under a predictor for one sample: the model on two samples
     of delay is all but unstable near there (0.990 at 674 Hz at eta_hat 0; 1.007 at 689 Hz at the verdict's),
     on one it is clearly stable, predicting across two it is clearly stable again."""
-    model, oc, law = rig
-    v = explaining_delay(model, TS, oc, law, None, 1, 612.0, 2)
+    model, obs, law = rig
+    v = explaining_delay(model, TS, obs, law, None, 612.0, 2)
     assert v.delay == 2, v
     (dc0, dp0, rho0, _), (dc1, dp1, rho1, f1), (dc2, dp2, rho2, _) = v.tried
     assert (dc0, dp0) == (1, 1) and rho0 < NEAR
@@ -31,11 +32,11 @@ def test_two_samples_explain_the_610_hz_oscillation(rig):
 
 
 def test_an_oscillation_elsewhere_or_of_the_gains_is_not_the_delay(rig):
-    model, oc, law = rig
-    assert explaining_delay(model, TS, oc, law, None, 1, 200.0, 2).delay is None       # no pole near 200 Hz
-    assert explaining_delay(model, TS, oc, law, None, 1, 612.0, 0) == (None, ())        # the search off
-    hot = law._replace(k=law.k * 20.0)                                                  # unstable on its own delay
-    v = explaining_delay(model, TS, oc, hot, None, 1, 612.0, 2)
+    model, obs, law = rig
+    assert explaining_delay(model, TS, obs, law, None, 200.0, 2).delay is None       # no pole near 200 Hz
+    assert explaining_delay(model, TS, obs, law, None, 612.0, 0) == (None, ())        # the search off
+    hot = law._replace(k=law.k * 20.0)                                                # unstable on its own delay
+    v = explaining_delay(model, TS, obs, hot, None, 612.0, 2)
     assert v.delay is None and len(v.tried) == 1 and v.tried[0][2] >= NEAR
 
 
@@ -47,9 +48,8 @@ def test_an_oscillation_elsewhere_or_of_the_gains_is_not_the_delay(rig):
     (1, 0, [3.0], []),
 ])
 def test_the_predictor_resized_keeps_its_state_and_the_commands_in_flight(rig, d_from, d_to, sent, want):
-    model, oc, _ = rig
-    from dataclasses import replace
-    obs = DelayPredictor(model, TS, replace(oc, delay_samples=d_from))
+    model, base, _ = rig
+    obs = base.resized(d_from, 0.0)
     obs.update(1e-6)
     for u in (sent or [7.0]):
         obs.commit(u)
@@ -60,8 +60,7 @@ def test_the_predictor_resized_keeps_its_state_and_the_commands_in_flight(rig, d
 
 
 def test_resized_to_its_own_delay_it_predicts_as_before(rig):
-    model, oc, _ = rig
-    a = DelayPredictor(model, TS, oc)
+    _, a, _ = rig
     for k in range(20):
         a.update(1e-7 * k)
         a.commit(0.01 * k)
