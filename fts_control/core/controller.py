@@ -769,7 +769,11 @@ class Controller:
         # anti-windup: the stage's strategy says whether integrators stand still after this verdict
         self._hold = hold = out.holds[why]
         if (why is CLAMP or why is SLEW) and self.reentry_enabled:
-            self._rebase(u, x1, x2, z, vd, ad, ui, LIMIT)   # back-calculation of the limiter into the reference
+            # back-calculation of the limiter into the reference. Within a re-entry's blend it stays the re-entry's:
+            # the tool is on its way back and is judged against that way, not the path (against the path, a 5 ms
+            # stall at an index then a 1.2 ms one tripped the following-error alarm at 25 um on the re-entry's own
+            # offset, free-running, replayed offline); a limit cycle is the saturation watchdog's either way
+            self._rebase(u, x1, x2, z, vd, ad, ui, REENTRY if blending and blend.kind is REENTRY else LIMIT)
             self.rebases += 1
         elif ilc is not None and not hold and not blending:
             # a held sample's error is the limiter's, not the law's: not learned; nor one after a late command,

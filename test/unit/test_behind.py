@@ -77,18 +77,42 @@ def stall_then_slow(stall_s, slow_s, n_slow, base_s=40e-6):
 @pytest.mark.parametrize("slow_us", [120, 190, 250])
 def test_a_stall_then_slow_services_no_longer_end_in_a_following_error_fault(slow_us):
     """2026-12-24, the composed real-time loop: a 2.6 ms stall, then the controller saw every second sample; 26
-    samples after the re-entry the following error passed 25 um.  Replayed: with the full gains (the guard off)
-    it faults the same way; with the defaults it does not, and the next revolution is back at its figure."""
+    samples after the re-entry the following error passed 25 um.  Replayed: neither faults now (a limited sample
+    within the re-entry's blend is judged against the way back, test below), but with the full gains (the guard
+    off) the stall's revolution is off by 1.9-3.0 um rms and the tool 6.7-15 um off its way back; with the
+    defaults 0.8-1.2 um, and the next revolution is back at its figure."""
     cost = stall_then_slow(2.6e-3, slow_us * 1e-6, 80)
     off = replay(cost, **{"timing.behind_gain_scale": 1.0})
-    assert off.first_fault is not None and "following error" in off.first_fault[1]
     on = replay(cost)
-    assert on.first_fault is None, on.first_fault
+    assert on.first_fault is None and off.first_fault is None, (on.first_fault, off.first_fault)
     ctrl = on.safe.controller
     assert ctrl.behind.episodes >= 1 and not ctrl.behind.lowered
     assert ctrl.law.gains == ctrl._base_gains             # the gains came back as configured
-    e = on.e_rms()
-    assert e[2] < 2e-6 and e[3] < 10e-9, [x * 1e9 for x in e]
+    e, e_off = on.e_rms(), off.e_rms()
+    assert e[2] < 1.5e-6 and e[3] < 10e-9 and e_off[2] > 1.5 * e[2], ([x * 1e9 for x in e], [x * 1e9 for x in e_off])
+
+
+def test_a_limited_sample_within_a_reentry_is_judged_against_the_way_back():
+    """2026-12-24 (fifth session), free-running beside a noisy host: a 5 ms stall at an index, the re-entry 15 um off
+    the path, a 1.2 ms stall 41 samples later; the second re-entry's blend met the slew limit, and the limited
+    sample's re-base judged the following error against the path itself: 25.0 um, a fault on the re-entry's own
+    offset.  Replayed: the limited samples of a re-entry re-base as part of it, no fault, the next revolution back
+    at its figure; a limit cycle is still the saturation watchdog's (the sustained case above)."""
+    second = []
+
+    def cost(k):
+        if k == 10000:
+            return 5e-3
+        if k > 10040 and not second:      # the first sample handed over 4 ms after the first stall's end
+            second.append(k)
+            return 1.2e-3
+        return 40e-6
+    r = replay(cost)
+    assert r.first_fault is None, r.first_fault
+    ctrl = r.safe.controller
+    assert ctrl.reentries == 2 and ctrl.rebases > 0 and r.safe.max_following_error < 25e-6
+    e = r.e_rms()
+    assert e[2] < 3e-6 and e[3] < 10e-9, [x * 1e9 for x in e]
 
 
 def test_a_drive_handing_over_every_second_sample_keeps_the_loop_stable():
