@@ -9,9 +9,12 @@ predicted: spectral radius 1.020-1.046 a sample, core/oscillation.py), and after
 re-enters from an error of microns.  Traced in the composed real-time loop on a quiet host
 (2026-12-24): a 2.6 ms stall, then the controller saw every second sample for 3 ms; 26 samples after
 the re-entry the following error passed 25 um and the cell faulted.  The offline replay of the drive's
-latches (test/unit/test_behind.py) gives the same: a 2.6 ms stall followed by 80 services of 120-250 us,
-or 400 services of 190 us without a stall, fault with the full gains; with them at x0.5 none does,
-and the next iteration is back at its figure.
+latches (test/unit/test_behind.py) gave the same: a 2.6 ms stall followed by 80 services of 120-250 us,
+or 400 services of 190 us without a stall, faulted with the full gains; with them at x0.5 none did,
+and the next iteration is back at its figure.  (Fifth session: the stall cases' faults were the
+following-error alarm judging the re-entry's limited samples against the path, since mended in the
+controller; with the full gains they no longer fault, but their revolution is off by 1.9-3.0 um rms
+against 0.8-1.2 with the guard, and the sustained case still ends in a limit cycle without it.)
 
 What it counts.  The sample slots the controller did not answer in time within the last
 ``timing.behind_window`` samples: a gap's missed samples (the input guard measures them from the stamps)
