@@ -79,6 +79,7 @@ def bare_loop(cpu: int, work_us: float = BARE_WORK_US, n: int = BARE_SAMPLES) ->
     cfg = RealtimeConfig.from_params(load_params("nominal"))
     cpus = {cpu} if cpu >= 0 else hot_cpu(cfg)
     applied = os_setup(cfg, lambda msg: print(msg, file=sys.stderr), cpus=cpus)
+    speed = python_speed_ms()
     period, work = 1e-4, work_us * 1e-6
     mono = time.monotonic
     lat = [0.0] * n
@@ -102,7 +103,28 @@ def bare_loop(cpu: int, work_us: float = BARE_WORK_US, n: int = BARE_SAMPLES) ->
     missed = sum(1 for x in lat if x > period)
     return {"work_us": work_us, "samples": n, "missed_fraction": missed / n,
             "p50_latency_us": lat[n // 2] * 1e6, "p99_latency_us": lat[int(n * 0.99)] * 1e6,
-            "max_latency_us": lat[-1] * 1e6, "fifo": applied["fifo"], "cpu": applied["cpu"]}
+            "max_latency_us": lat[-1] * 1e6, "fifo": applied["fifo"], "cpu": applied["cpu"],
+            "python_ms": speed}
+
+
+#: the reference loop of :func:`python_speed_ms`
+SPEED_STEPS = 1_000_000
+
+
+def python_speed_ms(repeat: int = 3) -> float:
+    """How fast Python runs on this core now, as the hot thread is set up (pinned, SCHED_FIFO): ms for a fixed loop
+    of :data:`SPEED_STEPS` additions, the best of ``repeat``.  The bare loop waits out wall time, so it does not see
+    a slower CPU; the cell's per-sample work does.  Measured 2026-12-24 within minutes of each other, pinned to CPU 0:
+    35-40 ms, and 67-70 ms at other moments, with or without a hog on CPU 1 (the host's other tenants: a cell
+    run then missed 1-15 % of its latches while the bare loop still missed 0.02 %)."""
+    best = math.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        s = 0
+        for i in range(SPEED_STEPS):
+            s += i
+        best = min(best, time.perf_counter() - t)
+    return best * 1e3
 
 
 def run_bare(domain: int, cpu: int = -1, timeout: float = 120.0) -> dict:
@@ -114,14 +136,16 @@ def run_bare(domain: int, cpu: int = -1, timeout: float = 120.0) -> dict:
     return json.loads(lines[-1])
 
 
-def _print_bare(rep: dict) -> None:
+def _print_bare(rep: dict, quiet: dict | None = None) -> None:
     if "error" in rep:
         print(f"  host baseline: {rep['error']}")
         return
     print(f"  host baseline (a bare loop, {rep['work_us']:.0f} us of work a sample, same pacing, SCHED_FIFO "
           f"{rep['fifo'] or 'off'}, cpu {rep['cpu']}): deadlines missed {rep['missed_fraction'] * 100:.3f} %, "
           f"latency p50 {rep['p50_latency_us']:.1f} us, p99 {rep['p99_latency_us']:.1f}, "
-          f"max {rep['max_latency_us']:.0f} us", flush=True)
+          f"max {rep['max_latency_us']:.0f} us; Python's speed: {rep['python_ms']:.0f} ms for the reference loop"
+          + (f" ({rep['python_ms'] / quiet['python_ms']:.2f}x the quiet run's)" if quiet and quiet.get("python_ms")
+             else ""), flush=True)
 
 
 def worker(mode: str, iterations: int, rate: float, cpu: int) -> int:
@@ -261,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
            "controller_faults": free.get("controller_faults"), "behind_episodes": free.get("behind_episodes"),
            "iterations": a.iterations, "rate_factor": a.rate_factor, "date": stamp,
            "host_baseline_missed_fraction": bare.get("missed_fraction"),
-           "host_baseline_p99_latency_us": bare.get("p99_latency_us")}
+           "host_baseline_p99_latency_us": bare.get("p99_latency_us"),
+           "host_python_ms": bare.get("python_ms")}
     # composed, a late command is also a missing one at the latch it missed (the DAC held): each such sample once
     bad = max(free.get("late_fraction") or 0.0, free.get("missing_fraction") or 0.0)
     out["late_or_missing_fraction"] = bad
@@ -278,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
             loads["hog"] = load()
             print(f"# free-running with a CPU hog on CPU 1 (hot thread on CPU 0), load {loads['hog']}", flush=True)
             hbare = run_bare(a.domain + 2, cpu=0)
-            _print_bare(hbare)
+            _print_bare(hbare, bare)
             hr = run_worker("free_running", a.iterations, a.rate_factor, a.domain + 2, cpu=0)
         finally:
             hog.kill()
@@ -293,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
                                                     "controller_faults", "behind_episodes")})
         out["hog_e_rms_nm_it10"] = _last_true(hr)
         out["hog_host_baseline_missed_fraction"] = hbare.get("missed_fraction")
+        out["hog_host_python_ms"] = hbare.get("python_ms")
     if a.separate:
         sep = []
         for i, r in enumerate(rates):
