@@ -540,10 +540,10 @@ class Controller:
         ilc, law = self.ilc, self.law
         if ilc is None or ilc.law != "model" or not isinstance(law, laws.Smc):
             return None
-        k = law.k_n + getattr(law, "eta_hat", law.eta) / law.boundary
+        sliding = self._linear_law()
+        k = sliding.k
         if abs(k - self._designed_k) <= 0.02 * k:
             return None
-        sliding = SlidingLaw(law.lambda1, law.lambda2, k)
 
         def design() -> None:
             a, b, c = loop_matrices(self._model, self.ts, self.observer, sliding, self._plant_delay, self.notch)
@@ -563,9 +563,8 @@ class Controller:
             return
         twin = copy.deepcopy(ilc)
         if ilc.law == "model" and isinstance(law, laws.Smc):
-            k = law.k_n + getattr(law, "eta_hat", law.eta) / law.boundary
-            a, b, c = loop_matrices(self._model, self.ts, self.observer, SlidingLaw(law.lambda1, law.lambda2, k),
-                                    self._plant_delay, self.notch)
+            a, b, c = loop_matrices(self._model, self.ts, self.observer, self._linear_law(), self._plant_delay,
+                                    self.notch)
             twin.set_closed_loop(frequency_response(a, b, c, twin.frequencies(), self.ts), (a, b, c))
         for j in range(twin.n):
             twin.record(j, 0.0)

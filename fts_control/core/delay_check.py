@@ -58,7 +58,8 @@ class DelayVerdict(NamedTuple):
 
 
 def dominant(a: np.ndarray, ts: float) -> tuple[float, float]:
-    """(spectral radius, frequency of that eigenvalue in Hz, 0 to Nyquist) of the sampled loop ``a``."""
+    """(spectral radius, frequency of that eigenvalue in Hz, 0 to Nyquist) of the sampled loop ``a``
+    (:func:`~fts_control.core.learning_filter.spectral_radius` with the frequency the check needs)."""
     ev = np.linalg.eigvals(a)
     i = int(np.argmax(np.abs(ev)))
     return float(abs(ev[i])), abs(float(np.angle(ev[i]))) / (2.0 * math.pi * ts)
@@ -74,7 +75,7 @@ def explaining_delay(model: SecondOrderModel, ts: float, observer: DelayPredicto
     if search <= 0 or not (freq_hz > 0.0):
         return DelayVerdict(None, ())
     delay_now = int(observer.delay)
-    now = observer.resized(delay_now, 0.0)
+    now = observer                                  # (read only: its matrices, gain and delay)
 
     def probe(obs: DelayPredictor, dp: int) -> tuple[float, float]:
         a, _, _ = loop_matrices(model, ts, obs, law, dp, notch)
